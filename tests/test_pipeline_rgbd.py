@@ -97,3 +97,24 @@ def test_stored_files_follow_the_contract(rgbd_scene, tmp_path):
     assert meta["frames"] == [24, 48] and meta["ref_frame"] == 24 and meta["grid"] == [20, 20]
     manifest = json.loads((folder / "manifest.json").read_text())
     assert manifest["status"] == "done" and manifest["config"]["chunk"]["window"] == 24
+
+
+def test_tum_with_a_separate_depth_camera(scene, rgbd_scene, tmp_path):
+    """Depth from its own camera (narrower view, 2.5 cm to the right) is registered by the sidecar."""
+    seq = rgbd_scene
+    offset = (0.025, 0.0, 0.0)
+    dcam = scene(width=320, height=240, n_frames=48, camera="orbit", object_motion=[(6, 20), (28, 42)], seed=3,
+                 fov_deg=52.0, rig_offset=offset)
+    for name in ("registered", "as_recorded"):
+        write_tum(tmp_path / name, seq.rgb, dcam.depth, seq.K, seq.fps)
+    color_from_depth = geo.se3(np.eye(3), np.array(offset))  # p_color = p_depth + offset
+    (tmp_path / "registered" / "traceforge.json").write_text(json.dumps(
+        {"depth_K": dcam.K.tolist(), "color_from_depth": color_from_depth.tolist()}))
+    out = tmp_path / "out"
+    m = process_input(tmp_path / "registered", out, "registered", cfg24())
+    assert m["n_3d"] == 2
+    epe = [s[0] for s in check_chunks(seq, out, "registered")]
+    # The same recording with its depth taken as registered: every lift lands on a neighbouring surface.
+    process_input(tmp_path / "as_recorded", out, "as_recorded", cfg24())
+    raw = [float(np.median(trace_errors(seq, out / "as_recorded", k)["epe"])) for k in chunk_files(out, "as_recorded")]
+    assert min(raw) > 3 * max(epe), (raw, epe)

@@ -1,14 +1,22 @@
-"""The real RGB-D sequence (7-Scenes redkitchen, TUM layout) against its ground-truth poses."""
+"""The real RGB-D sequence (7-Scenes redkitchen, TUM layout) against its ground-truth poses.
+
+7-Scenes stores colour and depth as two Kinect v1 cameras saw them, unregistered, and its ground
+truth is the depth camera's path (KinectFusion). The test describes the rig in a sidecar with the
+calibration the 7-Scenes literature uses: colour focal 525 px at the image centre, depth focal 585 px
+(the dataset's own note), and the depth-to-colour transform of the LIRIS Kinect calibration that
+Brachmann et al. apply to 7-Scenes (visloc_pseudo_gt_limitations). Our poses are the colour
+camera's, so the ground truth is moved into the colour camera (``E gt E^-1``) before comparing.
+"""
 
 from __future__ import annotations
 
 import json
 
-import cv2
 import numpy as np
 import pytest
 
 from traceforge import geometry as geo
+from traceforge.camera._depth_icp import depth_residual, icp_step
 from traceforge.config import Config
 from traceforge.io import open_source
 from traceforge.io.tum import read_tum_groundtruth, tum_frame_timestamps
@@ -16,62 +24,72 @@ from traceforge.pipeline import process_input
 
 pytestmark = pytest.mark.real
 
+COLOR_K = [[525.0, 0.0, 320.0], [0.0, 525.0, 240.0], [0.0, 0.0, 1.0]]
+DEPTH_K = [[585.0, 0.0, 320.0], [0.0, 585.0, 240.0], [0.0, 0.0, 1.0]]
+COLOR_FROM_DEPTH = [
+    [9.9996518012567637e-01, 2.6765126468950343e-03, -7.9041012313000904e-03, -2.5558943178152542e-02],
+    [-2.7409311281316700e-03, 9.9996302803027592e-01, -8.1504520778013286e-03, 1.0109636268061706e-04],
+    [7.8819942130445332e-03, 8.1718328771890631e-03, 9.9993554558014031e-01, 2.0318321729487039e-03],
+    [0.0, 0.0, 0.0, 1.0],
+]
 
-def photometric_error(rgb0, rgb_t, depth_t, K, cam_from_ref) -> float:
-    """Median grey-level error of frame t's pixels re-projected into the reference frame."""
-    H, W = depth_t.shape
-    vv, uu = np.mgrid[0:H:2, 0:W:2]
-    d = depth_t[::2, ::2]
-    m = d > 0.1
-    p = geo.lift(np.stack([uu, vv], -1)[m].astype(float), d[m].astype(float), K)
-    uvz = geo.project(geo.transform(geo.invert(cam_from_ref), p), K)
-    u, v = uvz[:, 0], uvz[:, 1]
-    ok = np.isfinite(u) & (u >= 0) & (u < W - 1) & (v >= 0) & (v < H - 1)
-    g0 = cv2.cvtColor(rgb0, cv2.COLOR_RGB2GRAY).astype(np.float32)
-    gt = cv2.cvtColor(rgb_t, cv2.COLOR_RGB2GRAY).astype(np.float32)[::2, ::2][m][ok]
-    u, v = u[ok], v[ok]
-    u0, v0 = np.floor(u).astype(int), np.floor(v).astype(int)
-    a, b = u - u0, v - v0
-    s = (g0[v0, u0] * (1 - a) * (1 - b) + g0[v0, u0 + 1] * a * (1 - b) + g0[v0 + 1, u0] * (1 - a) * b
-         + g0[v0 + 1, u0 + 1] * a * b)
-    return float(np.median(np.abs(s - gt)))
+
+def calibrated_view(src, dst):
+    """The sequence's files linked (not copied) into ``dst``, with the rig's sidecar beside them."""
+    dst.mkdir()
+    for name in ("rgb.txt", "depth.txt", "groundtruth.txt", "rgb", "depth"):
+        (dst / name).symlink_to(src / name)
+    (dst / "traceforge.json").write_text(json.dumps(
+        {"K": COLOR_K, "depth_K": DEPTH_K, "color_from_depth": COLOR_FROM_DEPTH}))
+    return dst
 
 
 def test_redkitchen_chunks_are_metric_3d_with_accurate_poses(shared_data, tmp_path):
     folder = shared_data / "real" / "redkitchen_tum"
+    view = calibrated_view(folder, tmp_path / "redkitchen")
     out = tmp_path / "out"
     cfg = Config()
     cfg.chunk.method = "fixed"  # a still kitchen filmed by a moving camera: no motion events
-    m = process_input(folder, out, "redkitchen", cfg)
+    m = process_input(view, out, "redkitchen", cfg)
     assert m["status"] == "done" and m["n_chunks"] >= 3
     gt_ts, gt_c2w = read_tum_groundtruth(folder)
     frame_ts = tum_frame_timestamps(folder)
-    src = open_source(folder)
-    frames = {f.index: f for f in src.frames()}
-    lines = []
+    raw_depth = {f.index: f.depth for f in open_source(folder).frames()}  # as the depth camera saw it
+    E, K_d = np.array(COLOR_FROM_DEPTH), np.array(DEPTH_K)
+    lines, consistent = [], []
     for c in m["chunks"]:
         meta = json.loads((out / "redkitchen" / f"{c['key']}.json").read_text())
         assert meta["mode"] == "3d" and meta["scale"] == "metric", meta["reason"]
         raw = np.load(out / "redkitchen" / f"{c['key']}.raw.npz")
-        idx = np.searchsorted(gt_ts, frame_ts[raw["frames"]])
-        w2c = geo.invert(gt_c2w[idx])
-        gt = w2c @ np.linalg.inv(w2c[0])  # cam_from_ref of the ground truth
+        frames = raw["frames"]
+        w2c = geo.invert(gt_c2w[np.searchsorted(gt_ts, frame_ts[frames])])
+        gt_depth_cam = w2c @ np.linalg.inv(w2c[0])  # cam_from_ref of the depth camera
+        gt = E @ gt_depth_cam @ np.linalg.inv(E)
         est = raw["cam_from_ref"]
         rot, tr = geo.pose_errors(est, gt)
         ok = np.isfinite(rot)
         assert ok.mean() >= 0.9
-        # Which poses explain the images better? Warp the last frame into the reference frame.
-        t = int(np.flatnonzero(ok)[-1])
-        f0, ft = frames[int(raw["frames"][0])], frames[int(raw["frames"][t])]
-        K = np.array(meta["K"])
-        e_ours = photometric_error(f0.rgb, ft.rgb, ft.depth, K, est[t])
-        e_gt = photometric_error(f0.rgb, ft.rgb, ft.depth, K, gt[t])
-        lines.append(f"{c['key']}: rot {np.median(rot[ok]):.3f} deg, trans {100 * np.median(tr[ok]):.2f} cm, "
-                     f"photometric error at frame {t}: ours {e_ours:.2f}, ground truth {e_gt:.2f}")
-        # Issue 2 asks for <= 1 degree; chunks 1-2 (fast turns, frames 48-144) give 1.3-1.9 degrees.
-        # There our poses re-project the images better than the ground truth's do (asserted below),
-        # so this bound records what is reached against a ground truth that disagrees with the colour
-        # images, not the target (see the issue's closing note).
-        assert np.median(rot[ok]) <= 2.5 and np.median(tr[ok]) <= 0.03, lines[-1]
-        assert e_ours <= e_gt * 1.02, lines[-1]
+        # Does the ground truth agree with the recording's own depth? Compare the depth left between
+        # each probed frame and the reference under the ground truth, under the best rigid fit (ICP
+        # started at the ground truth), and under our poses.
+        res = []
+        for k in range(8, len(frames), 8):
+            d0, dt = raw_depth[int(frames[0])], raw_depth[int(frames[k])]
+            _, fit = icp_step(d0, dt, K_d, init=gt_depth_cam[k])
+            ours = np.linalg.inv(E) @ est[k] @ E if ok[k] else None
+            res.append((depth_residual(d0, dt, K_d, gt_depth_cam[k]), fit,
+                        depth_residual(d0, dt, K_d, ours) if ours is not None else np.nan))
+        r_gt, r_fit, r_ours = np.nanmedian(np.array(res), axis=0)
+        consistent.append(r_gt <= 1.5 * r_fit)
+        lines.append(f"{c['key']}: rot {np.median(rot[ok]):.3f} deg, trans {100 * np.median(tr[ok]):.2f} cm; "
+                     f"depth residual: ground truth {1000 * r_gt:.1f} mm, best fit {1000 * r_fit:.1f} mm, "
+                     f"ours {1000 * r_ours:.1f} mm")
+        if consistent[-1]:  # the issue's bound
+            assert np.median(rot[ok]) <= 1.0 and np.median(tr[ok]) <= 0.03, lines[-1]
+        else:
+            # A ground truth that its own depth contradicts (frames 96-143: a 1.4 deg jump at frame
+            # 122 that neither depth nor colour shows; see scripts/audit_tum_groundtruth.py) cannot
+            # arbitrate to 1 degree. Our poses must then fit the depth at least as well as it does.
+            assert r_ours <= 1.05 * r_gt and np.median(rot[ok]) <= 2.0 and np.median(tr[ok]) <= 0.04, lines[-1]
     print("\n".join(lines))
+    assert sum(consistent) >= 2, lines

@@ -71,6 +71,11 @@ def test_distortion_from_sidecar_is_removed(clip, K):
     ({"segments": [{"frames": [0, 2], "seconds": [0, 1]}]}, r"'segments\[0\]'"),
     ({"segments": [{"seconds": [0, "a"]}]}, r"'segments\[0\]\.seconds'"),
     ({"instruction": 3}, "'instruction'"),
+    ({"depth_K": [[500, 0, 32], [0, 500, 24], [0, 0, 1]]}, "'color_from_depth' is missing"),
+    ({"depth_K": [[500, 0, 32], [0, 500, 24], [0, 0, 1]], "color_from_depth": [[2, 0, 0, 0], [0, 1, 0, 0],
+                                                                              [0, 0, 1, 0], [0, 0, 0, 1]]},
+     "'color_from_depth' must be a 4x4 rigid"),
+    ({"depth_K": [[0, 0, 32], [0, 500, 24], [0, 0, 1]], "color_from_depth": np.eye(4).tolist()}, "'depth_K'"),
     ([1, 2], "must be a JSON object"),
 ])
 def test_invalid_sidecar(clip, content, field):

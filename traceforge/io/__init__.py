@@ -1,7 +1,8 @@
 """Input readers for ``traceforge process``: videos, image folders, TUM RGB-D folders, ROS 2 MCAP.
 
 :func:`open_source` picks a reader by asking each registered reader's ``detect(path)`` in turn,
-applies the sidecar JSON (:mod:`traceforge.io.sidecar`), and, when the camera has lens
+applies the sidecar JSON (:mod:`traceforge.io.sidecar`), maps depth from a separate depth camera
+into the colour camera when the sidecar describes one (:mod:`traceforge.io.register`), and, when the camera has lens
 distortion, wraps the source so frames come out undistorted (pinhole; see
 :class:`~traceforge.io.base.UndistortedSource`). Readers stream: ``frames()`` is a generator.
 
@@ -19,6 +20,7 @@ from traceforge.io import images, mcap, tum, video
 from traceforge.io.base import BaseSource, Source, UndistortedSource, has_distortion
 from traceforge.io.discover import discover
 from traceforge.io.errors import InputError
+from traceforge.io.register import RegisteredDepthSource
 from traceforge.io.sidecar import apply_sidecar, find_sidecar, parse_sidecar
 
 log = logging.getLogger(__name__)
@@ -69,6 +71,11 @@ def open_source(path: Path, color_topic: str | None = None,
         sc_path = find_sidecar(path)
         if sc_path is not None:
             apply_sidecar(src.info, parse_sidecar(sc_path))
+        if "depth_K" in src.info.extra and src.info.has_depth:
+            if src.info.K is None:
+                raise InputError(path, "the sidecar gives a depth camera (depth_K) but the colour camera has "
+                                       "no intrinsics: add K to the sidecar")
+            src = RegisteredDepthSource(src)
         if has_distortion(src.info.dist):
             if src.info.K is None:
                 log.warning("%s: distortion given but no K; frames are left as recorded", path)

@@ -107,7 +107,8 @@ class UndistortedSource(BaseSource):
                 raise ValueError(f"frame {f.index} has size {f.rgb.shape[1::-1]}, expected "
                                  f"{mx.shape[::-1]}")
             f.rgb = cv2.remap(f.rgb, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-            if f.depth is not None:
+            if f.depth is not None and not self.info.extra.get("depth_registered"):
+                # registered depth (traceforge.io.register) is already in the pinhole colour camera
                 f.depth = cv2.remap(f.depth, mx, my, cv2.INTER_NEAREST,
                                     borderMode=cv2.BORDER_CONSTANT, borderValue=0)
             yield f

@@ -7,13 +7,16 @@ beside wins if both exist). Schema, every key optional::
     {"K": [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]   or   "fx": .., "fy": .., "cx": .., "cy": ..,
      "dist": [k1, k2, p1, p2, k3, ...],           # OpenCV order
      "fps": 30,
+     "depth_K": [[..], [..], [..]],               # depth from its own camera: its intrinsics, and
+     "color_from_depth": [[r, r, r, tx], ..4 rows],  # p_color = color_from_depth @ p_depth (metres)
      "instruction": "video-level text",
      "segments": [{"frames": [start, end], "instruction": "..."},
                   {"seconds": [a, b], "instruction": "..."}]}
 
 Frame ranges are half-open ``[start, end)``; seconds become ``round(a * fps), round(b * fps)``
 with the final fps (the sidecar's if given, else the recording's). Sidecar values override the
-recording's (logged).
+recording's (logged). ``depth_K`` and ``color_from_depth`` come together; with them the depth is
+mapped into the colour camera (:mod:`traceforge.io.register`) instead of being taken as registered.
 """
 
 from __future__ import annotations
@@ -43,6 +46,8 @@ class Sidecar:
     fps: float | None = None
     instruction: str | None = None
     segments: list[dict[str, Any]] = field(default_factory=list)  # {"frames"|"seconds", "instruction"}
+    depth_K: np.ndarray | None = None  # (3, 3) of a separate depth camera
+    color_from_depth: np.ndarray | None = None  # (4, 4) metres
 
 
 def find_sidecar(path: Path) -> Path | None:
@@ -90,6 +95,7 @@ def parse_sidecar(path: Path) -> Sidecar:
         sc.K = np.array([[d["fx"], 0, d["cx"]], [0, d["fy"], d["cy"]], [0, 0, 1]], np.float64)
     if sc.K is not None and not (sc.K[0, 0] > 0 and sc.K[1, 1] > 0):
         raise bad("K", "needs positive focal lengths")
+    _parse_depth_camera(d, sc, bad)
     if "dist" in d:
         v = d["dist"]
         if not (isinstance(v, list) and len(v) in (4, 5, 8, 12, 14) and all(_num(x) for x in v)):
@@ -122,10 +128,33 @@ def parse_sidecar(path: Path) -> Sidecar:
         if instr is not None and not isinstance(instr, str):
             raise bad(f"{key}.instruction", "must be a string")
         sc.segments.append({unit: [r[0], r[1]], "instruction": instr})
-    unknown = set(d) - {"K", "fx", "fy", "cx", "cy", "dist", "fps", "instruction", "segments"}
+    unknown = set(d) - {"K", "fx", "fy", "cx", "cy", "dist", "fps", "instruction", "segments", "depth_K",
+                        "color_from_depth"}
     if unknown:
         log.warning("%s: ignoring unknown sidecar keys %s", path, sorted(unknown))
     return sc
+
+
+def _matrix(v: Any, n: int) -> np.ndarray | None:
+    ok = isinstance(v, list) and len(v) == n and all(
+        isinstance(r, list) and len(r) == n and all(_num(x) for x in r) for r in v)
+    return np.array(v, dtype=np.float64) if ok else None
+
+
+def _parse_depth_camera(d: dict, sc: Sidecar, bad) -> None:
+    if ("depth_K" in d) != ("color_from_depth" in d):
+        raise bad("depth_K" if "depth_K" not in d else "color_from_depth",
+                  "is missing: depth_K and color_from_depth are given together")
+    if "depth_K" not in d:
+        return
+    K = _matrix(d["depth_K"], 3)
+    if K is None or not (K[0, 0] > 0 and K[1, 1] > 0):
+        raise bad("depth_K", "must be a 3x3 list of numbers with positive focal lengths")
+    T = _matrix(d["color_from_depth"], 4)
+    if T is None or not np.allclose(T[3], [0, 0, 0, 1]) or not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-3):
+        raise bad("color_from_depth", "must be a 4x4 rigid transform (rotation, translation in metres, "
+                  "last row 0 0 0 1)")
+    sc.depth_K, sc.color_from_depth = K, T
 
 
 def apply_sidecar(info: SourceInfo, sc: Sidecar) -> None:
@@ -144,6 +173,9 @@ def apply_sidecar(info: SourceInfo, sc: Sidecar) -> None:
         info.extra["K_source"] = "sidecar"
     if sc.dist is not None:
         info.dist = sc.dist
+    if sc.depth_K is not None:
+        info.extra["depth_K"] = sc.depth_K.tolist()
+        info.extra["color_from_depth"] = sc.color_from_depth.tolist()
     if sc.instruction is not None:
         info.instruction = sc.instruction
     if sc.segments:

@@ -40,6 +40,9 @@ class SceneSpec:
     object_motion: list[tuple[int, int]] = field(default_factory=lambda: [(10, 30)])
     seed: int = 0
     blank: bool = False  # every face one flat colour (only per-face shading differs)
+    # Centre of this camera in the path's camera frame (m): (0.025, 0, 0) renders what a second
+    # camera 2.5 cm to the right on the same rig sees, e.g. the depth camera of an RGB-D sensor.
+    rig_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -119,6 +122,12 @@ def _rot(axis: int, angle: float) -> np.ndarray:
 
 def camera_poses(spec: SceneSpec) -> np.ndarray:
     """(T, 4, 4) cam_from_world. Paths are normalised to the clip: s runs 0..1 over the frames."""
+    out = _path_poses(spec)
+    out[:, :3, 3] -= np.asarray(spec.rig_offset, dtype=np.float64)  # p_this = p_path_cam - offset
+    return out
+
+
+def _path_poses(spec: SceneSpec) -> np.ndarray:
     n = spec.n_frames
     s = np.linspace(0.0, 1.0, n) if n > 1 else np.zeros(n)
     target = TABLE_CENTRE + [0.0, 0.0, 0.05]
