@@ -114,6 +114,8 @@ def test_tum_with_a_separate_depth_camera(scene, rgbd_scene, tmp_path):
     m = process_input(tmp_path / "registered", out, "registered", cfg24())
     assert m["n_3d"] == 2
     epe = [s[0] for s in check_chunks(seq, out, "registered")]
+    meta = json.loads((out / "registered" / "registered-0000.json").read_text())
+    assert np.allclose(meta["depth"]["registered_from"]["depth_K"], dcam.K)
     # The same recording with its depth taken as registered: every lift lands on a neighbouring surface.
     process_input(tmp_path / "as_recorded", out, "as_recorded", cfg24())
     raw = [float(np.median(trace_errors(seq, out / "as_recorded", k)["epe"])) for k in chunk_files(out, "as_recorded")]

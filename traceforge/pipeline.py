@@ -108,6 +108,8 @@ def process_clip(clip: Clip, info: SourceInfo, cfg: Config, tracker, camera, no_
         depth_meta = None
     else:
         depth_meta = {"source": cams.depth_source if mode == "3d" else info.depth_source, "unit": "mm"}
+        if info.extra.get("depth_registered"):  # mapped from its own camera (traceforge.io.register)
+            depth_meta["registered_from"] = {k: info.extra[k] for k in ("depth_K", "color_from_depth")}
     ch = clip.chunk
     W, H = clip.size
     meta: dict[str, Any] = {
