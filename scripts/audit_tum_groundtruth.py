@@ -10,8 +10,9 @@ For every pair of consecutive frames three camera motions are compared:
 
 A frame where the ground truth disagrees with both image-based steps by more than ``--flag-deg``
 while they agree with each other is a ground-truth glitch, not a tracking failure: two different
-sensors say the camera did something else. Prints the flagged frames and, per axis, how large the
-ground truth's rotations are relative to each image-based estimate (1.0 = same size).
+sensors say the camera did something else. Per window of ``--window`` frames it also prints the
+depth misfit (median point-to-plane distance to the window's first frame) under the ground truth and
+under the best rigid fit: a ground truth that is right leaves about the sensor's noise.
 
     .venv/bin/python scripts/audit_tum_groundtruth.py ../shared/data/real/redkitchen_tum
 """
@@ -48,8 +49,43 @@ def colour_step(grey_prev, grey_t, depth_prev, K, cfg: Config) -> np.ndarray | N
     return pose
 
 
-def rotvec_deg(T: np.ndarray) -> np.ndarray:
-    return np.degrees(cv2.Rodrigues(T[:3, :3])[0].ravel())
+def audit(folder: Path, flag_deg: float = 0.75, window: int = 48) -> dict:
+    """``{"steps": [{frame, gt_deg, gt_vs_icp, gt_vs_colour, icp_vs_colour, flagged}], "windows":
+    [{start, gt_mm, fit_mm, fit_vs_gt_deg}], "flagged": [frame, ...]}`` (angles in degrees)."""
+    cfg = Config()
+    src = open_source(folder)
+    K = src.info.K
+    gt_ts, gt_c2w = read_tum_groundtruth(folder)
+    w2c = geo.invert(gt_c2w[np.searchsorted(gt_ts, tum_frame_timestamps(folder))])
+    angle = lambda a, b: float(geo.pose_errors(a[None], b[None])[0][0])  # noqa: E731
+    prev = ref = None
+    steps, per_window = [], {}
+    for f in src.frames():
+        grey = cv2.cvtColor(f.rgb, cv2.COLOR_RGB2GRAY)
+        if f.index % window == 0:
+            ref = (f.index, f.depth)
+        elif f.index % 4 == 0:  # every 4th frame is plenty for a median
+            gt_rel = w2c[f.index] @ geo.invert(w2c[ref[0]])
+            fit, res_fit = icp_step(ref[1], f.depth, K, init=gt_rel)
+            per_window.setdefault(ref[0], []).append(
+                (depth_residual(ref[1], f.depth, K, gt_rel), res_fit, angle(fit, gt_rel)))
+        if prev is not None:
+            p_idx, p_grey, p_depth = prev
+            gt = w2c[f.index] @ geo.invert(w2c[p_idx])
+            icp, _ = icp_step(p_depth, f.depth, K)
+            col = colour_step(p_grey, grey, p_depth, K, cfg)
+            col = np.full((4, 4), np.nan) if col is None else col
+            d_gi, d_gc, d_ic = angle(icp, gt), angle(col, gt), angle(col, icp)
+            # Both sensors against the ground truth, while agreeing with each other.
+            flag = d_gi > flag_deg and d_gc > flag_deg and d_ic < min(d_gi, d_gc) / 2
+            steps.append({"frame": f.index, "gt_deg": float(geo.rotation_angle_deg(gt[:3, :3])), "gt_vs_icp": d_gi,
+                          "gt_vs_colour": d_gc, "icp_vs_colour": d_ic, "flagged": flag})
+        prev = (f.index, grey, f.depth)
+    windows = []
+    for start, v in per_window.items():
+        gt_r, fit_r, off = np.median(np.array(v), axis=0)
+        windows.append({"start": start, "gt_mm": 1000 * gt_r, "fit_mm": 1000 * fit_r, "fit_vs_gt_deg": off})
+    return {"steps": steps, "windows": windows, "flagged": [s["frame"] for s in steps if s["flagged"]]}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -60,54 +96,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--window", type=int, default=48,
                     help="frames per window for the depth check against each window's first frame")
     args = ap.parse_args(argv)
-    cfg = Config()
-    src = open_source(args.folder)
-    K = src.info.K
-    gt_ts, gt_c2w = read_tum_groundtruth(args.folder)
-    w2c = geo.invert(gt_c2w[np.searchsorted(gt_ts, tum_frame_timestamps(args.folder))])
-    prev = ref = None
-    rows = []
-    windows: dict[int, list[tuple[float, float, float]]] = {}
-    for f in src.frames():
-        grey = cv2.cvtColor(f.rgb, cv2.COLOR_RGB2GRAY)
-        if f.index % args.window == 0:
-            ref = (f.index, f.depth)
-        elif f.index % 4 == 0:  # every 4th frame is plenty for a median
-            gt_rel = w2c[f.index] @ geo.invert(w2c[ref[0]])
-            fit, res_fit = icp_step(ref[1], f.depth, K, init=gt_rel)
-            windows.setdefault(ref[0], []).append(
-                (depth_residual(ref[1], f.depth, K, gt_rel), res_fit, float(geo.pose_errors(fit[None], gt_rel[None])[0][0])))
-        if prev is not None:
-            p_idx, p_grey, p_depth = prev
-            gt = w2c[f.index] @ geo.invert(w2c[p_idx])
-            icp, _ = icp_step(p_depth, f.depth, K)
-            col = colour_step(p_grey, grey, p_depth, K, cfg)
-            col = np.full((4, 4), np.nan) if col is None else col
-            rows.append((f.index, gt, icp, col))
-        prev = (f.index, grey, f.depth)
-    flagged = []
+    r = audit(args.folder, args.flag_deg, args.window)
     print(f"{'frame':>5} {'gt step':>8} {'gt-icp':>7} {'gt-col':>7} {'icp-col':>7}  (degrees)")
-    for t, gt, icp, col in rows:
-        d_gi = float(geo.pose_errors(icp[None], gt[None])[0][0])
-        d_gc = float(geo.pose_errors(col[None], gt[None])[0][0])
-        d_ic = float(geo.pose_errors(col[None], icp[None])[0][0])
-        mark = ""
-        if d_gi > args.flag_deg and d_gc > args.flag_deg and d_ic < min(d_gi, d_gc) / 2:
-            flagged.append(t)
-            mark = "  <- ground truth disagrees with depth and colour"
-        print(f"{t:5d} {float(geo.rotation_angle_deg(gt[:3, :3])):8.2f} {d_gi:7.2f} {d_gc:7.2f} {d_ic:7.2f}{mark}")
-    g = np.array([rotvec_deg(r[1]) for r in rows])
-    for name, k in (("depth ICP", 2), ("colour PnP", 3)):
-        e = np.array([rotvec_deg(r[k]) if np.isfinite(r[k]).all() else np.full(3, np.nan) for r in rows])
-        ok = np.isfinite(e).all(1)
-        ratio = [float(np.dot(g[ok, a], g[ok, a]) / np.dot(e[ok, a], g[ok, a])) for a in range(3)]
-        print(f"ground-truth rotation size / {name} (x, y, z axes): " + ", ".join(f"{x:.2f}" for x in ratio))
-    for start, v in windows.items():
-        a = np.median(np.array(v), axis=0)
-        print(f"window from frame {start}: depth vs the window's first frame, median point-to-plane distance "
-              f"{1000 * a[0]:.1f} mm with the ground-truth poses, {1000 * a[1]:.1f} mm with the best rigid fit "
-              f"(ICP from the ground truth), which lies {a[2]:.2f} deg from it")
-    print(f"flagged frames (> {args.flag_deg} deg from both): {flagged or 'none'}")
+    for s in r["steps"]:
+        mark = "  <- ground truth disagrees with depth and colour" if s["flagged"] else ""
+        print(f"{s['frame']:5d} {s['gt_deg']:8.2f} {s['gt_vs_icp']:7.2f} {s['gt_vs_colour']:7.2f} "
+              f"{s['icp_vs_colour']:7.2f}{mark}")
+    for w in r["windows"]:
+        print(f"window from frame {w['start']}: depth against the window's first frame, median point-to-plane "
+              f"distance {w['gt_mm']:.1f} mm with the ground-truth poses, {w['fit_mm']:.1f} mm with the best "
+              f"rigid fit (ICP from the ground truth), which lies {w['fit_vs_gt_deg']:.2f} deg from it")
+    print(f"flagged frames (> {args.flag_deg} deg from both): {r['flagged'] or 'none'}")
     return 0
 
 
