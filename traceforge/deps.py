@@ -54,8 +54,9 @@ def require(module: str, feature: str) -> ModuleType:
 
 
 def import_pycolmap() -> ModuleType:
-    """pycolmap, with COLMAP's own (glog) INFO output off: it would flood the progress display.
-    ``traceforge -vv`` (debug logging) keeps it."""
+    """pycolmap, with COLMAP's own (glog) INFO output off where pycolmap honours the setting (3.x;
+    pycolmap 4 ignores it, so callers avoid the wrappers that print, see ``camera/_sfm.py``): it
+    would flood the progress display. ``traceforge -vv`` (debug logging) keeps it."""
     import logging
 
     pycolmap = require("pycolmap", "the colmap depth/pose backend")

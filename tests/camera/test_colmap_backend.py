@@ -94,7 +94,7 @@ def test_three_frames(orbit):
     assert not cams.ok and "too few frames" in cams.reason
 
 
-def test_pipeline_video_with_sidecar_K(orbit, tmp_path):
+def test_pipeline_video_with_sidecar_K(orbit, tmp_path, capfd):
     from traceforge.pipeline import process_input
     from traceforge.synthetic.writers import write_video
 
@@ -114,6 +114,9 @@ def test_pipeline_video_with_sidecar_K(orbit, tmp_path):
     assert e["meta"]["scale"] == "relative" and e["meta"]["pose"]["source"] == "colmap-sfm"
     rot, _ = geo.pose_errors(e["cam_from_ref"], e["gt_cam"])
     assert np.median(rot) <= 0.5
+    # COLMAP's own INFO lines would land in the middle of the progress display.
+    err = capfd.readouterr().err
+    assert "bundle_adjustment.cc" not in err and "Global bundle adjustment" not in err, err[:500]
 
 
 def test_auto_picks_colmap_for_rgb():

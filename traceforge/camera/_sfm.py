@@ -257,7 +257,14 @@ def bundle_adjust(K: np.ndarray, W: int, H: int, Rt: dict[int, np.ndarray], X: d
         opts.ceres.solver_options.num_threads = 8
     except AttributeError:  # option layout differs between pycolmap versions
         pass
-    pycolmap.bundle_adjustment(rec, opts)
+    # The adjuster directly, not pycolmap.bundle_adjustment: that wrapper prints a heading through
+    # COLMAP's glog, which pycolmap 4's logging settings do not silence, into the progress display.
+    # Same set-up as the wrapper: every image adjusted, gauge fixed by two camera poses.
+    config = pycolmap.BundleAdjustmentConfig()
+    for f in frames:
+        config.add_image(f + 1)
+    config.fix_gauge(pycolmap.BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD)
+    pycolmap.create_default_bundle_adjuster(opts, config, rec).solve()
     p = rec.cameras[1].params
     K2 = K.copy()
     if model == "SIMPLE_PINHOLE":
