@@ -33,6 +33,8 @@ def cmd_process(args: argparse.Namespace) -> int:
         cfg.pose = args.pose
     if args.tracker:
         cfg.tracker = args.tracker
+    if args.chunking:
+        cfg.chunk.method = args.chunking
     if args.color_topic:
         cfg.color_topic = args.color_topic
     if args.depth_topic:
@@ -113,6 +115,8 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--config", type=Path, help="JSON or TOML config (any subset; see `traceforge config`)")
     pr.add_argument("--pose", help="depth/pose backend: auto, sensor, colmap, vggt, or none for 2D only (see `traceforge backends`)")
     pr.add_argument("--tracker", help="tracker: auto, lk, cotracker3")
+    pr.add_argument("--chunking", choices=["events", "fixed"],
+                    help="chunks without sidecar segments: motion events (default) or fixed windows of chunk.window frames")
     pr.add_argument("--jobs", type=int, default=1, help="inputs processed in parallel (processes)")
     pr.add_argument("--overwrite", action="store_true", help="redo inputs that are already complete")
     pr.add_argument("--color-topic", help="MCAP colour topic (default: detected)")

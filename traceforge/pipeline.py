@@ -291,7 +291,7 @@ def _check_outcome(path: Path, info: SourceInfo, n_chunks: int, saw_depth: bool,
         tail = f"; {why}" if why else ""
         if method == "events" and n_decoded >= 2:
             return (f"no motion events found in {n_decoded} frames (camera motion alone does not make an event); "
-                    "give segments in a sidecar or use chunk.method=\"fixed\"" + tail)
+                    "give segments in a sidecar, or --chunking fixed (chunk.method=\"fixed\") for fixed windows" + tail)
         raise InputError(path, f"too short to make a chunk ({n_decoded} frame{'s' if n_decoded != 1 else ''} "
                          f"decoded, a chunk needs at least 2)" + tail)
     if info.has_depth and not saw_depth:

@@ -65,14 +65,16 @@ def test_camera_motion_alone_makes_no_chunks_and_says_why(scene, tmp_path):
     msg = m["reason"]
     assert m["status"] == "done" and m["n_chunks"] == 0 and m["chunks"] == []
     assert "no motion events found in 60 frames" in msg and "camera motion alone" in msg
-    assert 'chunk.method="fixed"' in msg and "sidecar" in msg
+    assert "--chunking fixed" in msg and 'chunk.method="fixed"' in msg and "sidecar" in msg
     assert not list((out / "still").glob("*.trace.npy"))
     r = run_one(tmp_path / "still.mp4", out, "still", Config())
     assert r.status == "done" and r.n_chunks == 0 and "no motion events found" in r.reason
-    # the same video with fixed windows is processed
-    cfg = Config()
-    cfg.chunk.method = "fixed"
-    assert process_input(tmp_path / "still.mp4", out, "still", cfg)["n_chunks"] >= 1
+    # the same video with fixed windows is processed, as the reason says
+    from traceforge.cli import main
+
+    assert main(["process", str(tmp_path / "still.mp4"), "--out", str(tmp_path / "fixed"), "--chunking", "fixed"]) == 0
+    m = json.loads((tmp_path / "fixed" / "still" / "manifest.json").read_text())
+    assert m["n_chunks"] >= 1 and m["config"]["chunk"]["method"] == "fixed"
 
 
 def test_a_single_frame_is_still_too_short(scene, tmp_path):
