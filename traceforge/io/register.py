@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Iterator
 
+import cv2
 import numpy as np
 
 from traceforge import geometry as geo
@@ -23,41 +24,57 @@ from traceforge.types import Frame
 log = logging.getLogger(__name__)
 
 
+class DepthToColor:
+    """Maps depth images of one depth camera into one colour camera; the per-pixel rays are computed
+    once, so a frame costs a few vector operations and a z-buffer (a few ms at 640x480)."""
+
+    def __init__(self, depth_K: np.ndarray, K: np.ndarray, color_from_depth: np.ndarray,
+                 depth_shape: tuple[int, int], size: tuple[int, int]):
+        hd, wd = depth_shape
+        vv, uu = np.mgrid[0:hd, 0:wd]
+        # Colour-camera direction of each depth pixel's ray, per metre of depth-camera z.
+        rays = geo.lift(np.stack([uu, vv], -1).astype(np.float64), np.ones((hd, wd)), depth_K)
+        self.rays = np.ascontiguousarray((rays @ color_from_depth[:3, :3].T).reshape(-1, 3).T, np.float32)  # (3, N)
+        self.t = color_from_depth[:3, 3].astype(np.float32)
+        self.K = np.asarray(K, np.float64)
+        self.depth_shape, self.size = depth_shape, size
+
+    def __call__(self, depth: np.ndarray) -> np.ndarray:
+        if depth.shape != self.depth_shape:
+            raise ValueError(f"depth image is {depth.shape[::-1]}, expected {self.depth_shape[::-1]}")
+        W, H = self.size
+        zd = depth.reshape(-1).astype(np.float32, copy=False)
+        # Whole rows rather than masked points: boolean indexing costs more than the arithmetic.
+        x, y, z = self.rays * zd + self.t[:, None]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            iz = np.float32(1.0) / z
+            u = np.rint(x * iz * np.float32(self.K[0, 0]) + np.float32(self.K[0, 2]))
+            v = np.rint(y * iz * np.float32(self.K[1, 1]) + np.float32(self.K[1, 2]))
+        ok = (zd > 0) & (z > 0) & (u >= 0) & (u < W) & (v >= 0) & (v < H)
+        flat = (v * np.float32(W) + u)[ok].astype(np.int64)  # exact: below 2**24
+        out = np.full(H * W, np.inf, np.float32)
+        np.minimum.at(out, flat, z[ok])  # z-buffer: the nearest surface wins
+        out = out.reshape(H, W)
+        holes = np.isinf(out)
+        # A pixel left empty between splatted neighbours (the colour camera sampling finer than the
+        # depth camera) takes the nearest of its 3x3 neighbours, but only inside a surface: at least
+        # 5 of its 8 neighbours have depth. Larger gaps (occlusion, no data) stay unknown.
+        near = cv2.erode(out, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=np.inf)
+        n_valid = cv2.filter2D((~holes).astype(np.float32), -1, np.ones((3, 3), np.float32),
+                               borderType=cv2.BORDER_CONSTANT)
+        fill = holes & (n_valid >= 4.5)
+        out[fill] = near[fill]
+        out[np.isinf(out)] = 0
+        return out
+
+
 def register_depth(depth: np.ndarray, depth_K: np.ndarray, K: np.ndarray, color_from_depth: np.ndarray,
                    size: tuple[int, int]) -> np.ndarray:
     """Depth (H_d, W_d) metres in the depth camera -> (H, W) float32 metres in the colour camera.
 
-    ``size`` is the colour image's (W, H). 0 = unknown, in and out. A pixel left empty between
-    splatted neighbours (the colour camera sampling finer than the depth camera) takes the nearest
-    of its 3x3 neighbours, so registration does not punch a grid of holes into surfaces.
+    ``size`` is the colour image's (W, H); 0 = unknown, in and out. See :class:`DepthToColor`.
     """
-    W, H = size
-    hd, wd = depth.shape
-    vv, uu = np.mgrid[0:hd, 0:wd]
-    m = depth > 0
-    p = geo.transform(color_from_depth, geo.lift(np.stack([uu[m], vv[m]], -1).astype(np.float64),
-                                                 depth[m].astype(np.float64), depth_K))
-    uvz = geo.project(p, K)
-    u, v, z = np.round(uvz[:, 0]), np.round(uvz[:, 1]), uvz[:, 2]
-    ok = np.isfinite(u) & (z > 0) & (u >= 0) & (u < W) & (v >= 0) & (v < H)
-    flat = (v[ok] * W + u[ok]).astype(np.int64)
-    z = z[ok]
-    order = np.lexsort((z, flat))  # by pixel, nearest first
-    first = np.unique(flat[order], return_index=True)[1]
-    out = np.zeros(H * W, np.float32)
-    out[flat[order][first]] = z[order][first]
-    out = out.reshape(H, W)
-    holes = out == 0
-    if holes.any():
-        big = np.float32(np.inf)
-        pad = np.pad(np.where(holes, big, out), 1, constant_values=big)
-        near = np.min([pad[1 + dy:H + 1 + dy, 1 + dx:W + 1 + dx] for dy in (-1, 0, 1) for dx in (-1, 0, 1)], axis=0)
-        # Only holes inside a surface: at least 5 of the 8 neighbours have depth.
-        n_valid = sum((pad[1 + dy:H + 1 + dy, 1 + dx:W + 1 + dx] < big).astype(np.int8)
-                      for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx)
-        fill = holes & (n_valid >= 5)
-        out[fill] = near[fill]
-    return out
+    return DepthToColor(depth_K, K, color_from_depth, depth.shape, size)(depth)
 
 
 class RegisteredDepthSource(BaseSource):
@@ -78,9 +95,12 @@ class RegisteredDepthSource(BaseSource):
 
     def frames(self) -> Iterator[Frame]:
         K, size = np.asarray(self.info.K, np.float64), (self.info.width, self.info.height)
+        to_color = None
         for f in self.inner.frames():
             if f.depth is not None:
-                f.depth = register_depth(f.depth, self._depth_K, K, self._T, size)
+                if to_color is None:
+                    to_color = DepthToColor(self._depth_K, K, self._T, f.depth.shape, size)
+                f.depth = to_color(f.depth)
             yield f
 
     def close(self) -> None:
