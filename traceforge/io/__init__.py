@@ -2,8 +2,8 @@
 
 :func:`open_source` picks a reader by asking each registered reader's ``detect(path)`` in turn,
 applies the sidecar JSON (:mod:`traceforge.io.sidecar`), maps depth from a separate depth camera
-into the colour camera when the sidecar describes one (:mod:`traceforge.io.register`), and, when the camera has lens
-distortion, wraps the source so frames come out undistorted (pinhole; see
+into the colour camera when the sidecar describes one (:mod:`traceforge.io.register`), and, when
+the camera has lens distortion, wraps the source so frames come out undistorted (pinhole; see
 :class:`~traceforge.io.base.UndistortedSource`). Readers stream: ``frames()`` is a generator.
 
 Heavy decoders (PyAV, mcap) are imported only when a file of that kind is opened.

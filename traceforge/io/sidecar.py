@@ -83,11 +83,9 @@ def parse_sidecar(path: Path) -> Sidecar:
 
     sc = Sidecar(path=Path(path))
     if "K" in d:
-        K = d["K"]
-        if not (isinstance(K, list) and len(K) == 3 and all(
-                isinstance(r, list) and len(r) == 3 and all(_num(x) for x in r) for r in K)):
+        sc.K = _matrix(d["K"], 3)
+        if sc.K is None:
             raise bad("K", "must be a 3x3 list of numbers")
-        sc.K = np.array(K, dtype=np.float64)
     elif any(k in d for k in ("fx", "fy", "cx", "cy")):
         for k in ("fx", "fy", "cx", "cy"):
             if not _num(d.get(k)):
