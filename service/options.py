@@ -1,8 +1,8 @@
 """The ``options`` form field of ``POST /v1/jobs``: validated with pydantic, unknown fields rejected.
 
-Camera intrinsics, segments and the video-level instruction become a sidecar JSON written beside the
-stored upload (the schema :mod:`traceforge.io.sidecar` reads); ``pose``, ``tracker``, the MCAP topics
-and ``config`` (a partial pipeline config, as in a ``--config`` file) choose how the worker runs.
+Camera intrinsics, a separate depth camera, segments and the video-level instruction become a sidecar
+JSON written beside the stored upload (the schema :mod:`traceforge.io.sidecar` reads); ``pose``,
+``tracker``, the MCAP topics and ``config`` (a partial pipeline config, as in a ``--config`` file) choose how the worker runs.
 """
 
 from __future__ import annotations
@@ -53,6 +53,31 @@ class Intrinsics(_Strict):
         return self
 
 
+class DepthCamera(_Strict):
+    """A depth stream from its own camera (the sidecar's ``depth_K`` and ``color_from_depth``)."""
+
+    K: list[list[float]] = Field(description="the depth camera's 3x3 intrinsics")
+    color_from_depth: list[list[float]] = Field(
+        description="4x4 rigid transform, metres: p_color = color_from_depth @ p_depth")
+
+    @model_validator(mode="after")
+    def _check(self) -> "DepthCamera":
+        K, T = self.K, self.color_from_depth
+        if len(K) != 3 or any(len(r) != 3 for r in K) or not all(math.isfinite(x) for r in K for x in r):
+            raise ValueError("depth_camera.K must be a 3x3 matrix of finite numbers")
+        if not (K[0][0] > 0 and K[1][1] > 0):
+            raise ValueError("depth_camera.K needs positive focal lengths")
+        if len(T) != 4 or any(len(r) != 4 for r in T) or not all(math.isfinite(x) for r in T for x in r):
+            raise ValueError("depth_camera.color_from_depth must be a 4x4 matrix of finite numbers")
+        R = [r[:3] for r in T[:3]]
+        # numpy stays out of the API process: R R^T = I checked by hand
+        ortho = all(abs(sum(R[i][k] * R[j][k] for k in range(3)) - (i == j)) < 1e-3 for i in range(3) for j in range(3))
+        if not ortho or any(abs(a - b) > 1e-9 for a, b in zip(T[3], (0, 0, 0, 1))):
+            raise ValueError("depth_camera.color_from_depth must be rigid: a rotation, a translation in metres, "
+                             "last row 0 0 0 1")
+        return self
+
+
 class Segment(_Strict):
     """One chunk given by the user: half-open ``frames`` [start, end) or ``seconds`` [a, b]."""
 
@@ -76,6 +101,7 @@ class JobOptions(_Strict):
     pose: str | None = Field(None, pattern=_NAME, description="depth/pose backend (default: auto)")
     tracker: str | None = Field(None, pattern=_NAME, description="tracker backend (default: auto)")
     intrinsics: Intrinsics | None = None
+    depth_camera: DepthCamera | None = None
     fps: float | None = Field(None, gt=0, le=10_000, description="frame rate override")
     segments: list[Segment] | None = Field(None, max_length=100_000)
     instruction: str | None = Field(None, max_length=10_000, description="video-level instruction text",
@@ -101,6 +127,9 @@ class JobOptions(_Strict):
         sc: dict[str, Any] = {}
         if self.intrinsics is not None:
             sc.update(self.intrinsics.model_dump(exclude_none=True))
+        if self.depth_camera is not None:
+            sc["depth_K"] = self.depth_camera.K
+            sc["color_from_depth"] = self.depth_camera.color_from_depth
         if self.fps is not None:
             sc["fps"] = self.fps
         if self.instruction is not None:

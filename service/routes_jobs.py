@@ -33,8 +33,8 @@ _UPLOAD_BODY = {"requestBody": {"required": True, "content": {"multipart/form-da
     "type": "object", "required": ["file"], "properties": {
         "file": {"type": "string", "format": "binary",
                  "description": "a video (.mp4 .mov .mkv .webm .avi) or a ROS 2 .mcap recording"},
-        "options": {"type": "string", "description": "JSON JobOptions: pose, tracker, intrinsics, fps, "
-                    "segments, instruction, color_topic, depth_topic, config (unknown fields are rejected)",
+        "options": {"type": "string", "description": "JSON JobOptions: pose, tracker, intrinsics, depth_camera, "
+                    "fps, segments, instruction, color_topic, depth_topic, config (unknown fields are rejected)",
                     "example": '{"instruction": "pick up the cup", "intrinsics": {"fx": 500, "fy": 500, '
                                '"cx": 320, "cy": 240}}'}}}}}}}
 

@@ -68,7 +68,11 @@ def test_rejected_content(alice, content, status, needle):
     ('{"segments": [{"frames": [0, 5], "seconds": [0, 1]}]}', "exactly one"),
     ('{"config": {"chunk": {"windw": 3}}}', "windw"),
     ('{"tracker": "../../bin/sh"}', "pattern"),
-], ids=["json", "array", "unknown", "partial-K", "neg-focal", "segment-order", "segment-both", "config-key", "name"])
+    ('{"depth_camera": {"K": [[500, 0, 320], [0, 500, 240], [0, 0, 1]]}}', "color_from_depth"),
+    ('{"depth_camera": {"K": [[500, 0, 320], [0, 500, 240], [0, 0, 1]], "color_from_depth": '
+     '[[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}}', "must be rigid"),
+], ids=["json", "array", "unknown", "partial-K", "neg-focal", "segment-order", "segment-both", "config-key", "name",
+        "depth-camera-half", "depth-camera-not-rigid"])
 def test_invalid_options(alice, clips, options, needle):
     r = upload(alice, clips["clip"], options)
     assert r.status_code == 422, r.text

@@ -1,0 +1,25 @@
+"""Job options become the sidecar the pipeline reads (same schema as a user's sidecar file)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from service.options import JobOptions
+from traceforge.io.sidecar import parse_sidecar
+
+
+def test_depth_camera_and_intrinsics_reach_the_sidecar(tmp_path):
+    T = [[1, 0, 0, -0.025], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]
+    opts = JobOptions.model_validate({
+        "intrinsics": {"fx": 525, "fy": 525, "cx": 320, "cy": 240},
+        "depth_camera": {"K": [[585, 0, 320], [0, 585, 240], [0, 0, 1]], "color_from_depth": T},
+        "segments": [{"frames": [0, 30]}],
+    })
+    path = tmp_path / "rec.json"
+    path.write_text(json.dumps(opts.sidecar()))
+    sc = parse_sidecar(path)
+    assert np.allclose(sc.K, [[525, 0, 320], [0, 525, 240], [0, 0, 1]])
+    assert np.allclose(sc.depth_K[0], [585, 0, 320]) and np.allclose(sc.color_from_depth, T)
+    assert sc.segments == [{"frames": [0, 30], "instruction": None}]
