@@ -120,3 +120,8 @@ def test_tum_with_a_separate_depth_camera(scene, rgbd_scene, tmp_path):
     process_input(tmp_path / "as_recorded", out, "as_recorded", cfg24())
     raw = [float(np.median(trace_errors(seq, out / "as_recorded", k)["epe"])) for k in chunk_files(out, "as_recorded")]
     assert min(raw) > 3 * max(epe), (raw, epe)
+    # The same sidecar keys beside an MCAP recording.
+    write_mcap(tmp_path / "rec.mcap", seq.rgb, dcam.depth, seq.K, seq.fps)
+    (tmp_path / "rec.json").write_text((tmp_path / "registered" / "traceforge.json").read_text())
+    assert process_input(tmp_path / "rec.mcap", out, "rec", cfg24())["n_3d"] == 2
+    check_chunks(seq, out, "rec")
