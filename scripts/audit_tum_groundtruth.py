@@ -49,6 +49,11 @@ def colour_step(grey_prev, grey_t, depth_prev, K, cfg: Config) -> np.ndarray | N
     return pose
 
 
+def angle(a: np.ndarray, b: np.ndarray) -> float:
+    """Rotation between two 4x4 poses, degrees (NaN when either is unknown)."""
+    return float(geo.pose_errors(a[None], b[None])[0][0])
+
+
 def audit(folder: Path, flag_deg: float = 0.75, window: int = 48) -> dict:
     """``{"steps": [{frame, gt_deg, gt_vs_icp, gt_vs_colour, icp_vs_colour, flagged}], "windows":
     [{start, gt_mm, fit_mm, fit_vs_gt_deg}], "flagged": [frame, ...]}`` (angles in degrees)."""
@@ -57,7 +62,6 @@ def audit(folder: Path, flag_deg: float = 0.75, window: int = 48) -> dict:
     K = src.info.K
     gt_ts, gt_c2w = read_tum_groundtruth(folder)
     w2c = geo.invert(gt_c2w[np.searchsorted(gt_ts, tum_frame_timestamps(folder))])
-    angle = lambda a, b: float(geo.pose_errors(a[None], b[None])[0][0])  # noqa: E731
     prev = ref = None
     steps, per_window = [], {}
     for f in src.frames():
