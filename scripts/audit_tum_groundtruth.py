@@ -26,11 +26,12 @@ import cv2
 import numpy as np
 
 from traceforge import geometry as geo
-from traceforge.camera._depth_icp import depth_residual, icp_step
+from traceforge.camera._depth_icp import icp_step
 from traceforge.camera.sensor import register_to_reference, valid_depth
 from traceforge.config import Config
 from traceforge.io import open_source
 from traceforge.io.tum import read_tum_groundtruth, tum_frame_timestamps
+from traceforge.tracking.lk import LKTracker
 
 
 def colour_step(grey_prev, grey_t, depth_prev, K, cfg: Config) -> np.ndarray | None:
@@ -39,9 +40,8 @@ def colour_step(grey_prev, grey_t, depth_prev, K, cfg: Config) -> np.ndarray | N
     if c is None:
         return None
     uv0 = c.reshape(-1, 2).astype(np.float32)
-    uv1, st, _ = cv2.calcOpticalFlowPyrLK(grey_prev, grey_t, uv0, None, winSize=(21, 21), maxLevel=3)
-    back, st2, _ = cv2.calcOpticalFlowPyrLK(grey_t, grey_prev, uv1, None, winSize=(21, 21), maxLevel=3)
-    ok = (st.ravel() == 1) & (st2.ravel() == 1) & (np.linalg.norm(back - uv0, axis=1) < 0.5)
+    uv, vis = LKTracker(cfg).track_range([grey_prev, grey_t], 0, 2, uv0, ref_refine=False)
+    uv1, ok = uv[1], vis[1].copy()
     z = geo.sample_depth(depth_prev, uv0, cfg.camera.depth_edge_tol)
     ok &= valid_depth(z, cfg.camera)
     obj = geo.lift(uv0[ok].astype(np.float64), z[ok], K)
@@ -70,13 +70,12 @@ def audit(folder: Path, flag_deg: float = 0.75, window: int = 48) -> dict:
             ref = (f.index, f.depth)
         elif f.index % 4 == 0:  # every 4th frame is plenty for a median
             gt_rel = w2c[f.index] @ geo.invert(w2c[ref[0]])
-            fit, res_fit = icp_step(ref[1], f.depth, K, init=gt_rel)
-            per_window.setdefault(ref[0], []).append(
-                (depth_residual(ref[1], f.depth, K, gt_rel), res_fit, angle(fit, gt_rel)))
+            fit, res_gt, res_fit = icp_step(ref[1], f.depth, K, init=gt_rel)
+            per_window.setdefault(ref[0], []).append((res_gt, res_fit, angle(fit, gt_rel)))
         if prev is not None:
             p_idx, p_grey, p_depth = prev
             gt = w2c[f.index] @ geo.invert(w2c[p_idx])
-            icp, _ = icp_step(p_depth, f.depth, K)
+            icp = icp_step(p_depth, f.depth, K)[0]
             col = colour_step(p_grey, grey, p_depth, K, cfg)
             col = np.full((4, 4), np.nan) if col is None else col
             d_gi, d_gc, d_ic = angle(icp, gt), angle(col, gt), angle(col, icp)

@@ -2,7 +2,8 @@
 
 Camera intrinsics, a separate depth camera, segments and the video-level instruction become a sidecar
 JSON written beside the stored upload (the schema :mod:`traceforge.io.sidecar` reads); ``pose``,
-``tracker``, the MCAP topics and ``config`` (a partial pipeline config, as in a ``--config`` file) choose how the worker runs.
+``tracker``, the MCAP topics and ``config`` (a partial pipeline config, as in a ``--config`` file)
+choose how the worker runs.
 """
 
 from __future__ import annotations
@@ -71,7 +72,8 @@ class DepthCamera(_Strict):
             raise ValueError("depth_camera.color_from_depth must be a 4x4 matrix of finite numbers")
         R = [r[:3] for r in T[:3]]
         # numpy stays out of the API process: R R^T = I checked by hand
-        ortho = all(abs(sum(R[i][k] * R[j][k] for k in range(3)) - (i == j)) < 1e-3 for i in range(3) for j in range(3))
+        ortho = all(abs(sum(R[i][k] * R[j][k] for k in range(3)) - (i == j)) < 1e-3
+                    for i in range(3) for j in range(3))
         if not ortho or any(abs(a - b) > 1e-9 for a, b in zip(T[3], (0, 0, 0, 1))):
             raise ValueError("depth_camera.color_from_depth must be rigid: a rotation, a translation in metres, "
                              "last row 0 0 0 1")

@@ -75,10 +75,9 @@ def test_redkitchen_chunks_are_metric_3d_with_accurate_poses(shared_data, tmp_pa
         res = []
         for k in range(8, len(frames), 8):
             d0, dt = raw_depth[int(frames[0])], raw_depth[int(frames[k])]
-            _, fit = icp_step(d0, dt, K_d, init=gt_depth_cam[k])
+            _, at_gt, fit = icp_step(d0, dt, K_d, init=gt_depth_cam[k])
             ours = np.linalg.inv(E) @ est[k] @ E if ok[k] else None
-            res.append((depth_residual(d0, dt, K_d, gt_depth_cam[k]), fit,
-                        depth_residual(d0, dt, K_d, ours) if ours is not None else np.nan))
+            res.append((at_gt, fit, depth_residual(d0, dt, K_d, ours) if ours is not None else np.nan))
         r_gt, r_fit, r_ours = np.nanmedian(np.array(res), axis=0)
         consistent.append(r_gt <= 1.5 * r_fit)
         lines.append(f"{c['key']}: rot {np.median(rot[ok]):.3f} deg, trans {100 * np.median(tr[ok]):.2f} cm; "

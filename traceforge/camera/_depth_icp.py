@@ -30,9 +30,10 @@ def point_cloud_normals(depth: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, n
 
 
 def icp_step(depth_prev: np.ndarray, depth_t: np.ndarray, K: np.ndarray, init: np.ndarray | None = None,
-             iters: int = 20, max_dist: float = 0.03, step: int = 2) -> tuple[np.ndarray, float]:
+             iters: int = 20, max_dist: float = 0.03, step: int = 2) -> tuple[np.ndarray, float, float]:
     """``cam_t_from_cam_prev`` (4, 4) by point-to-plane ICP of ``depth_t`` against ``depth_prev``,
-    started from ``init`` (no motion by default), and its median point-to-plane residual (metres)."""
+    started from ``init`` (no motion by default), and the median point-to-plane residual (metres)
+    at the start and at the end."""
     H, W = depth_prev.shape
     P, n = point_cloud_normals(depth_prev, K)
     vv, uu = np.mgrid[0:H:step, 0:W:step]
@@ -52,14 +53,16 @@ def icp_step(depth_prev: np.ndarray, depth_t: np.ndarray, K: np.ndarray, init: n
         return q[use], nr[use], r[use]
 
     prev_from_t = np.eye(4) if init is None else geo.invert(init)
+    q, nr, r = matches(prev_from_t)
+    start = float(np.median(np.abs(r)))
     for _ in range(iters):
-        q, nr, r = matches(prev_from_t)
         # Linearised: r + n.(w x q) + n.dt = 0 for a small update (w, dt) applied after prev_from_t.
         x = np.linalg.lstsq(np.hstack([np.cross(q, nr), nr]), -r, rcond=None)[0]
         prev_from_t = geo.se3(cv2.Rodrigues(x[:3])[0], x[3:]) @ prev_from_t
-    return geo.invert(prev_from_t), float(np.median(np.abs(matches(prev_from_t)[2])))
+        q, nr, r = matches(prev_from_t)
+    return geo.invert(prev_from_t), start, float(np.median(np.abs(r)))
 
 
 def depth_residual(depth_ref, depth_t, K, t_from_ref) -> float:
     """Median point-to-plane distance (metres) of frame t's depth mapped into the reference's."""
-    return icp_step(depth_ref, depth_t, K, init=t_from_ref, iters=0)[1]
+    return icp_step(depth_ref, depth_t, K, init=t_from_ref, iters=0)[2]
