@@ -51,6 +51,8 @@ class Intrinsics(_Strict):
             raise ValueError("focal lengths must be positive")
         if self.dist is not None and len(self.dist) not in (4, 5, 8, 12, 14):
             raise ValueError("dist must have 4, 5, 8, 12 or 14 coefficients (OpenCV order)")
+        if self.dist is not None and not all(math.isfinite(v) for v in self.dist):
+            raise ValueError("dist coefficients must be finite numbers")
         return self
 
 
@@ -110,17 +112,20 @@ class JobOptions(_Strict):
                                     validation_alias=AliasChoices("instruction", "instructions"))
     color_topic: str | None = Field(None, max_length=512)
     depth_topic: str | None = Field(None, max_length=512)
-    config: dict[str, Any] | None = Field(None, description="partial pipeline config (as in a --config file)")
+    config: dict[str, Any] | None = Field(
+        None, description="pipeline settings a job may choose (chunking, thresholds, retiming, previews); "
+                          "only the keys listed in docs/service.md, anything else is refused")
 
     @field_validator("config")
     @classmethod
     def _check_config(cls, v: dict[str, Any] | None) -> dict[str, Any] | None:
         if v is not None:
-            from traceforge.config import ConfigError, from_dict
+            from traceforge.config import ConfigError
+            from traceforge.job_config import check_job_config
 
             try:
-                from_dict(v)
-            except (ConfigError, TypeError) as e:
+                check_job_config(v)
+            except ConfigError as e:
                 raise ValueError(str(e)) from e
         return v
 
@@ -153,14 +158,39 @@ class OptionsError(ValueError):
         super().__init__("; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in errors))
 
 
+MAX_DEPTH = 16  # the deepest valid options (segments, matrices, config sections) are 4 levels
+
+
+def _no_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not a JSON number")
+
+
+def _depth_over(data: Any, limit: int) -> bool:
+    """Whether ``data`` nests deeper than ``limit`` (iterative: a hostile body cannot exhaust the stack)."""
+    stack = [(data, 1)]
+    while stack:
+        node, depth = stack.pop()
+        if isinstance(node, (dict, list)):
+            if depth > limit:
+                return True
+            stack.extend((v, depth + 1) for v in (node.values() if isinstance(node, dict) else node))
+    return False
+
+
 def parse_options(raw: bytes | None) -> JobOptions:
     """Parse the ``options`` field (JSON object); raises :class:`OptionsError`."""
     if raw is None or not raw.strip():
         return JobOptions()
     try:
-        data = json.loads(raw)
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        # NaN and Infinity are not JSON: they would be stored, then break every later JSON answer.
+        data = json.loads(raw, parse_constant=_no_constant)
+    except (ValueError, UnicodeDecodeError) as e:  # JSONDecodeError is a ValueError
         raise OptionsError([{"loc": ["options"], "msg": f"not valid JSON: {e}", "type": "json_invalid"}]) from e
+    except RecursionError as e:
+        raise OptionsError([{"loc": ["options"], "msg": "nested too deeply", "type": "too_deep"}]) from e
+    if _depth_over(data, MAX_DEPTH):
+        raise OptionsError([{"loc": ["options"], "msg": f"nested deeper than {MAX_DEPTH} levels",
+                             "type": "too_deep"}])
     if not isinstance(data, dict):
         raise OptionsError([{"loc": ["options"], "msg": "must be a JSON object", "type": "object_type"}])
     try:

@@ -7,7 +7,6 @@ inputs must be on the shared storage, mounted at the same path everywhere.
 
 from __future__ import annotations
 
-import json
 import logging
 import time
 import uuid
@@ -29,19 +28,17 @@ def _size(p: Path) -> int:
 
 
 def load_partial_config(path: Path | None) -> dict[str, Any] | None:
-    """A ``--config`` file as a partial dict (validated), to travel with the jobs."""
+    """A ``--config`` file as a partial dict that travels with the jobs; it may hold only what a job may
+    set (:mod:`traceforge.job_config`: chunking, thresholds, retiming, previews). Endpoints, models and
+    paths belong in the workers' own ``--config``."""
     if path is None:
         return None
-    from traceforge.config import from_dict
+    from traceforge.config import from_dict, read_config_dict
+    from traceforge.job_config import check_job_config
 
-    text = Path(path).read_text()
-    if Path(path).suffix.lower() == ".toml":
-        import tomllib
-
-        data = tomllib.loads(text)
-    else:
-        data = json.loads(text)
-    from_dict(data)  # raises ConfigError naming the bad key
+    data = read_config_dict(Path(path))
+    check_job_config(data)  # raises ConfigError naming the refused key
+    from_dict(data)
     return data
 
 

@@ -171,9 +171,13 @@ def add_instructions(result: ChunkResult, clip: Clip, cfg: Config) -> dict[str, 
 def process_input(
     path: Path, out_root: Path, video_id: str, cfg: Config,
     progress: Progress | None = None, should_cancel: Callable[[], bool] | None = None,
+    source_name: str | None = None, saved_config: dict[str, Any] | None = None,
 ) -> dict:
     """Process one input into ``out_root/video_id``; returns its manifest.
 
+    ``source_name`` is what the outputs call the input (default: its path; the service passes the
+    user's file name, so no server path is published); ``saved_config`` is the config as saved in
+    the manifest (default: the resolved ``cfg``; the service masks its operator's settings).
     Raises on bad input (``InputError``) and on :class:`Canceled`; the caller decides how a failure
     is recorded (see :mod:`traceforge.batch`).
     """
@@ -211,6 +215,8 @@ def process_input(
                 saw_depth = True
             result = process_clip(clip, info, cfg, tracker, camera, why_not, timer)
             result.meta["video_id"] = video_id
+            if source_name is not None:
+                result.meta["source"] = source_name
             t0 = time.perf_counter()
             frames3 = add_instructions(result, clip, cfg)
             t0 = timer.add("instructions", t0)
@@ -231,13 +237,14 @@ def process_input(
                           "frames": result.meta["frames"], "n_frames": info.n_frames})
         note = _check_outcome(path, info, n_chunks, saw_depth, max(decoded[0], first[0]), chunking["method"])
         manifest = {
-            "video_id": video_id, "source": str(path), "status": "done", "reason": note,
+            "video_id": video_id, "source": str(path) if source_name is None else source_name,
+            "status": "done", "reason": note,
             "kind": info.kind, "fps": info.fps, "image_size": [info.width, info.height],
             "n_chunks": n_chunks, "n_3d": n3d, "n_2d": n_chunks - n3d, "chunking": chunking,
             "timings_s": {k: round(v, 4) for k, v in timer.seconds.items()},
             "wall_s": round(time.perf_counter() - t_start, 3),
-            "source_extra": {k: v for k, v in info.extra.items() if isinstance(v, (str, int, float, bool))},
-            "config": to_dict(cfg), "version": VERSION,
+            "source_extra": _source_extra(info, source_name is not None),
+            "config": to_dict(cfg) if saved_config is None else saved_config, "version": VERSION,
         }
         return writer.publish(manifest)
     except BaseException:
@@ -249,6 +256,15 @@ def process_input(
         for g in streams:
             g.close()
         source.close()
+
+
+def _source_extra(info: SourceInfo, names_only: bool) -> dict[str, Any]:
+    """The reader's scalar notes for the manifest; with ``names_only``, paths (the sidecar's) become
+    bare file names."""
+    extra = {k: v for k, v in info.extra.items() if isinstance(v, (str, int, float, bool))}
+    if names_only and isinstance(extra.get("sidecar"), str):
+        extra["sidecar"] = Path(extra["sidecar"]).name
+    return extra
 
 
 def _timed(frames, timer: StageTimer | None, count: list[int], should_cancel: Callable[[], bool] | None = None):

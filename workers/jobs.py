@@ -107,6 +107,9 @@ class Job:
     uploaded: bool = True
     batch: str | None = None
     result_attempt: int | None = None
+    run_no: int = 0
+    """Set by ``claim`` only (not a column): this claim's number among all claims of the job, counted
+    across ``:retry`` (which resets ``attempts``), so an attempt folder is never reused."""
 
     @classmethod
     def from_row(cls, row: dict[str, Any]) -> "Job":

@@ -126,13 +126,57 @@ def finish_attempt(attempt_dir: Path, job_id: str, attempt: int, video_id: str, 
     return info
 
 
-def publish(attempt_dir: Path, result_dir: Path) -> None:
-    """Atomically make ``attempt_dir`` the job's ``result_dir``.
+class TornAttempt(RuntimeError):
+    """An attempt folder disagrees with its own manifest or archive; it is never published."""
+
+
+# Files every chunk of the storage contract has (depth.png only with depth; previews are optional).
+CHUNK_FILES = ("rgb.jpg", "trace.npy", "valid.npy", "raw.npz", "json")
+
+
+def verify_attempt(attempt_dir: Path, video_id: str) -> None:
+    """Check, just before publishing, that ``attempt_dir`` is whole: its manifest's every chunk has its
+    files, and ``archive.tar`` (as ``result.json`` describes it) holds exactly the folder's files at
+    their sizes. Raises :class:`TornAttempt` naming what is missing (e.g. files removed under a worker).
+
+    Reads tar headers and directory entries only, so it is cheap enough to run while the store holds
+    the job's row.
+    """
+    folder = attempt_dir / video_id
+    try:
+        manifest = json.loads((folder / MANIFEST).read_text())
+        info = json.loads((attempt_dir / RESULT_INFO).read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise TornAttempt(f"attempt is incomplete: {type(e).__name__} reading its manifest or result info") from e
+    files = {p.relative_to(folder).as_posix(): p.stat().st_size for p in folder.rglob("*")
+             if p.is_file() and not p.is_symlink()}
+    for chunk in manifest.get("chunks", []):
+        missing = [f for f in CHUNK_FILES if f"{chunk['key']}.{f}" not in files]
+        if missing:
+            raise TornAttempt(f"attempt is incomplete: chunk {chunk['key']} lacks {', '.join(missing)}")
+    archive = attempt_dir / ARCHIVE
+    try:
+        if archive.stat().st_size != info.get("archive_bytes"):
+            raise TornAttempt("attempt is incomplete: the archive's size differs from its result info")
+        with tarfile.open(archive, mode="r:") as tar:
+            members = {m.name[len(video_id) + 1:]: m.size for m in tar.getmembers() if m.isfile()}
+    except (OSError, tarfile.TarError) as e:
+        raise TornAttempt(f"attempt is incomplete: its archive cannot be read ({type(e).__name__})") from e
+    if members != files:
+        diff = sorted(set(members) ^ set(files)) or sorted(k for k in files if members.get(k) != files[k])
+        raise TornAttempt(f"attempt is incomplete: archive and files disagree on {', '.join(diff[:5])}")
+
+
+def publish(attempt_dir: Path, result_dir: Path, video_id: str | None = None) -> None:
+    """Atomically make ``attempt_dir`` the job's ``result_dir`` (after :func:`verify_attempt` when
+    ``video_id`` is given).
 
     A ``result/`` can already exist only when an earlier attempt published and then crashed before
     its transaction committed (so the job was run again); it is moved aside first, because rename
     cannot replace a non-empty folder, and removed afterwards.
     """
+    if video_id is not None:
+        verify_attempt(attempt_dir, video_id)
     old = None
     if result_dir.exists():
         old = result_dir.with_name(f".result.old.{uuid.uuid4().hex[:8]}")

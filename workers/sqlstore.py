@@ -140,13 +140,17 @@ class SqlJobStore(SqlBase, JobStore):
             if row is None:
                 return None
             token = uuid.uuid4().hex
+            # Claims so far, retries included: the attempt folder's number, never reused (a canceled
+            # worker may still be inside the previous one).
+            runs = c.one("SELECT COUNT(*) AS n FROM job_events WHERE job_id = ? AND kind = 'claimed'", (row["id"],))
             c.run("UPDATE jobs SET status = ?, attempts = attempts + 1, lease_token = ?, lease_expires = {now} + ?, "
                   "worker_id = ?, worker_host = ?, worker_pid = ?, started_at = {now}, finished_at = NULL, "
                   "progress = 0, stage = 'starting' WHERE id = ?",
                   (RUNNING, token, float(lease_s), worker.id, worker.host, worker.pid, row["id"]))
             self._event(c, row["id"], row["attempts"] + 1, "claimed", f"{worker.id} {worker.host} pid {worker.pid}")
-            job = c.one("SELECT * FROM jobs WHERE id = ?", (row["id"],))
-        return Job.from_row(job)
+            job = Job.from_row(c.one("SELECT * FROM jobs WHERE id = ?", (row["id"],)))
+        job.run_no = int(runs["n"]) + 1
+        return job
 
     def requeue_expired(self) -> int:
         if not self._query("SELECT 1 AS x FROM jobs WHERE status = ? AND lease_expires < {now} LIMIT 1", (RUNNING,)):

@@ -26,6 +26,9 @@ import threading
 from pathlib import Path
 from typing import Any, Callable
 
+from traceforge.config import to_dict
+from traceforge.job_config import public_config
+
 from .jobs import Job, JobStore, WorkerInfo, open_store
 from .layout import JobPaths, finish_attempt, publish
 from .lease import Lease
@@ -38,10 +41,16 @@ EXIT_STUCK = 75  # EX_TEMPFAIL: the process gave up on a job that would not stop
 
 def job_config(base: Any, options: dict[str, Any]) -> Any:
     """The pipeline config of one job: the worker's base config, the job's partial ``config``
-    merged over it, then the ``pose``/``tracker``/topic options."""
-    from traceforge.config import from_dict, to_dict
+    merged over it, then the ``pose``/``tracker``/topic options.
 
-    merged = _deep_merge(to_dict(base), options.get("config") or {})
+    The job's ``config`` is checked against the allow-list here as well as at upload
+    (:mod:`traceforge.job_config`): a job may never set the operator's endpoints, variables or paths,
+    even one queued before the check existed. A refused key fails the job (``ConfigError``).
+    """
+    from traceforge.config import from_dict, to_dict
+    from traceforge.job_config import check_job_config
+
+    merged = _deep_merge(to_dict(base), check_job_config(options.get("config"), "options.config"))
     cfg = from_dict(merged)
     for key in ("pose", "tracker", "color_topic", "depth_topic"):
         if options.get(key):
@@ -62,15 +71,21 @@ def is_permanent(e: BaseException) -> bool:
     from traceforge.io.errors import InputError
     from traceforge.registry import UnknownBackend
 
-    return isinstance(e, (InputError, ConfigError, UnknownBackend))
+    return isinstance(e, (InputError, ConfigError, UnknownBackend, AttemptDirError))
 
 
-def describe(e: BaseException, job: Job, input_path: Path) -> str:
-    """A one-line reason naming the user's file, not the server's path to it."""
+def describe(e: BaseException, job: Job, input_path: Path, data_dir: Path | None = None) -> str:
+    """A one-line reason naming the user's files by their names, never by the server's paths: the
+    input, its sidecar and anything else under the job's input folder appear as bare file names, and
+    other paths under the data folder as ``DATA/...``."""
     from traceforge.io.errors import InputError
 
-    msg = str(e) if isinstance(e, InputError) else f"{type(e).__name__}: {e}"
-    return msg.replace(str(input_path), job.input_name)
+    msg = str(e) if isinstance(e, (InputError, AttemptDirError)) else f"{type(e).__name__}: {e}"
+    msg = msg.replace(str(input_path), job.input_name).replace(f"{input_path.parent}{os.sep}", "")
+    if data_dir is not None:
+        for d in {str(Path(data_dir)), str(Path(data_dir).resolve())}:
+            msg = msg.replace(d, "DATA")
+    return msg
 
 
 class Worker:
@@ -128,23 +143,24 @@ class Worker:
         from traceforge.pipeline import Canceled, process_input
 
         paths = JobPaths(Path(self.s.data_dir), job.id)
-        work = paths.attempt(job.attempts)
-        shutil.rmtree(work, ignore_errors=True)  # a left-over from before a :retry reset the count
-        work.mkdir(parents=True, exist_ok=True)
+        # Numbered by claim, never reused: a canceled worker may still be writing into an older folder.
+        work = paths.attempt(job.run_no or job.attempts)
         input_path = job.resolve_input(self.s.data_dir)
         token = job.lease_token or ""
         outcome = "lost"
-        log.info("job %s attempt %d: %s", job.id, job.attempts, job.input_name)
+        log.info("job %s attempt %d (run %d): %s", job.id, job.attempts, job.run_no, job.input_name)
         with Lease(self.store, job, self.s.lease_s, self.s.heartbeat_s, self.s.cancel_check_s, self.stop,
                    grace_s=self.s.cancel_grace_s, on_stuck=lambda: self._abandon(job, token, work)) as lease:
             try:
+                _make_attempt_dir(work)
                 cfg = job_config(self.base_config(), job.options)
                 manifest = process_input(input_path, work, job.video_id, cfg, progress=lease.on_progress,
-                                         should_cancel=lease.should_cancel)
+                                         should_cancel=lease.should_cancel, source_name=job.input_name,
+                                         saved_config=public_config(to_dict(cfg)))
                 lease.set_stage("archiving")
                 finish_attempt(work, job.id, job.attempts, job.video_id, manifest)
                 summary = _summary(manifest)
-                ok = self.store.succeed(job.id, token, summary, lambda: publish(work, paths.result))
+                ok = self.store.succeed(job.id, token, summary, lambda: publish(work, paths.result, job.video_id))
                 outcome = "succeeded" if ok else "lost"
             except Canceled:
                 if self.stop.is_set() and not lease.lost.is_set() and self.store.release(job.id, token):
@@ -178,7 +194,7 @@ class Worker:
                      else current.status)
             return "lost"
         permanent = is_permanent(e)
-        reason = describe(e, job, input_path)
+        reason = describe(e, job, input_path, self.s.data_dir)
         if permanent:
             log.info("job %s: bad input: %s", job.id, reason)
         else:
@@ -188,16 +204,51 @@ class Worker:
         return status or "lost"
 
     def _clean_up(self, job: Job, paths: JobPaths, work: Path, outcome: str) -> None:
+        """Remove this attempt's folder and, once this attempt ended the job, those of older attempts.
+
+        A worker that lost its job (canceled, deleted, re-claimed) touches only its own folder: a newer
+        attempt may be running beside it. Older folders belong to dead attempts (killed workers,
+        canceled ones), never to a newer one, whose number is higher.
+        """
         shutil.rmtree(work, ignore_errors=True)  # already gone when published
-        try:
-            current = self.store.get_job(job.id)
-        except Exception:  # noqa: BLE001 - cleanup is best effort
-            return
-        if current is None:
-            shutil.rmtree(paths.root, ignore_errors=True)  # deleted while we ran: leave nothing behind
-        elif current.status in ("succeeded", "failed"):
-            shutil.rmtree(paths.attempts, ignore_errors=True)  # includes folders of killed attempts
+        if outcome in ("succeeded", "failed"):
+            for old in _attempt_dirs(paths):
+                if old[0] < job.run_no:
+                    shutil.rmtree(old[1], ignore_errors=True)
+            try:
+                paths.attempts.rmdir()  # only when empty: a newer attempt's folder stays
+            except OSError:
+                pass
+        elif outcome == "lost":
+            try:
+                deleted = self.store.get_job(job.id) is None
+            except Exception:  # noqa: BLE001 - cleanup is best effort
+                deleted = False
+            if deleted:
+                shutil.rmtree(paths.root, ignore_errors=True)  # deleted while we ran: leave nothing behind
         log.info("job %s attempt %d: %s", job.id, job.attempts, outcome)
+
+
+class AttemptDirError(OSError):
+    """The attempt folder cannot be made (storage not writable, full): fails the job at once."""
+
+
+def _make_attempt_dir(work: Path) -> None:
+    try:
+        try:
+            work.mkdir(parents=True, exist_ok=False)
+        except FileNotFoundError:  # the empty attempts/ folder was just removed by the previous attempt
+            work.mkdir(parents=True, exist_ok=False)
+    except OSError as e:
+        raise AttemptDirError(f"cannot create the job's work folder on the server ({e.strerror or e}); "
+                              "the server's data folder is not writable or full") from e
+
+
+def _attempt_dirs(paths: JobPaths) -> list[tuple[int, Path]]:
+    try:
+        return [(int(p.name), p) for p in paths.attempts.iterdir() if p.name.isdigit()]
+    except OSError:
+        return []
 
 
 def _summary(manifest: dict[str, Any]) -> dict[str, Any]:

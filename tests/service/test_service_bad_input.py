@@ -71,12 +71,20 @@ def test_rejected_content(alice, content, status, needle):
     ('{"depth_camera": {"K": [[500, 0, 320], [0, 500, 240], [0, 0, 1]]}}', "color_from_depth"),
     ('{"depth_camera": {"K": [[500, 0, 320], [0, 500, 240], [0, 0, 1]], "color_from_depth": '
      '[[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}}', "must be rigid"),
+    ('{"intrinsics": {"fx": 100, "fy": 100, "cx": 1, "cy": 1, "dist": [NaN, 0, 0, 0]}}', "NaN is not a JSON number"),
+    ('{"intrinsics": {"fx": 100, "fy": 100, "cx": 1, "cy": 1, "dist": [1e999, 0, 0, 0]}}', "finite"),
+    ('{"fps": Infinity}', "Infinity is not a JSON number"),
+    ('{"config": ' + '[' * 20000 + ']' * 20000 + '}', "nested too deeply"),
+    ('{"segments": [{"frames": ' + '[' * 40 + ']' * 40 + '}]}', "nested deeper than 16"),
 ], ids=["json", "array", "unknown", "partial-K", "neg-focal", "segment-order", "segment-both", "config-key", "name",
-        "depth-camera-half", "depth-camera-not-rigid"])
+        "depth-camera-half", "depth-camera-not-rigid", "dist-nan", "dist-inf", "fps-inf", "nested-20000",
+        "nested-40"])
 def test_invalid_options(alice, clips, options, needle):
+    before = alice.get("/v1/jobs", params={"page_size": 1}).json()["jobs"]
     r = upload(alice, clips["clip"], options)
     assert r.status_code == 422, r.text
     assert needle in _detail(r)
+    assert alice.get("/v1/jobs", params={"page_size": 1}).json()["jobs"] == before  # nothing was stored
 
 
 def test_not_multipart(alice):

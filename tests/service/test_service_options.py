@@ -23,3 +23,30 @@ def test_depth_camera_and_intrinsics_reach_the_sidecar(tmp_path):
     assert np.allclose(sc.K, [[525, 0, 320], [0, 525, 240], [0, 0, 1]])
     assert np.allclose(sc.depth_K[0], [585, 0, 320]) and np.allclose(sc.color_from_depth, T)
     assert sc.segments == [{"frames": [0, 30], "instruction": None}]
+
+
+def test_docs_list_exactly_the_keys_a_job_may_set():
+    """docs/service.md's allow-list table matches :data:`traceforge.job_config.JOB_SETTABLE`."""
+    import re
+    from pathlib import Path
+
+    from traceforge.job_config import JOB_SETTABLE
+
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "service.md").read_text()
+    table = {}
+    for m in re.finditer(r"^\| `(\w+)` \| (`.*)\|$", doc, re.M):
+        if m.group(1) in JOB_SETTABLE:
+            table[m.group(1)] = re.findall(r"`(\w+)`(?: \(`|,|$| )", m.group(2) + " ")
+    assert {s: sorted(k) for s, k in table.items()} == {s: sorted(k) for s, k in JOB_SETTABLE.items()}
+
+
+def test_every_settable_key_is_a_real_config_field():
+    import dataclasses
+
+    from traceforge.config import Config
+    from traceforge.job_config import JOB_SETTABLE
+
+    cfg = Config()
+    for section, keys in JOB_SETTABLE.items():
+        names = {f.name for f in dataclasses.fields(getattr(cfg, section))}
+        assert set(keys) <= names, (section, set(keys) - names)

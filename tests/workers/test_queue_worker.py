@@ -160,8 +160,26 @@ def test_job_config_merges_options(fast_cfg):
     from traceforge.config import load_config
     from workers.worker import job_config
 
-    cfg = job_config(load_config(fast_cfg), {"config": {"track": {"grid": 8}}, "tracker": "lk", "pose": "sensor"})
-    assert cfg.chunk.window == 16 and cfg.track.grid == 8 and cfg.tracker == "lk" and cfg.pose == "sensor"
+    cfg = job_config(load_config(fast_cfg), {"config": {"track": {"fb_max_px": 0.7}}, "tracker": "lk",
+                                             "pose": "sensor"})
+    assert cfg.chunk.window == 16 and cfg.track.fb_max_px == 0.7 and cfg.tracker == "lk" and cfg.pose == "sensor"
+
+
+@pytest.mark.parametrize("config,key", [
+    ({"instructions": {"base_url": "http://127.0.0.1:9/v1"}}, "options.config.instructions"),
+    ({"learned": {"cotracker_weights": "/root/.ssh/id_rsa"}}, "options.config.learned"),
+    ({"track": {"grid": 8}}, "options.config.track.grid"),
+    ({"chunk": {"window": 1.5}}, "options.config.chunk.window: expected an integer"),
+    ({"output": {"previews": 1}}, "options.config.output.previews: expected true or false"),
+])
+def test_job_config_refuses_operator_settings(fast_cfg, config, key):
+    """The worker applies the allow-list itself, whatever the queue holds."""
+    from traceforge.config import ConfigError, load_config
+    from workers.worker import is_permanent, job_config
+
+    with pytest.raises(ConfigError, match=key.replace(".", r"\.")) as e:
+        job_config(load_config(fast_cfg), {"config": config})
+    assert is_permanent(e.value)
 
 
 def test_lease_sees_cancel_between_heartbeats_and_abandons_a_stuck_pipeline(store, new_job):

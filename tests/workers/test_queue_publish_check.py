@@ -1,0 +1,96 @@
+"""Attempt folders are numbered by claim across retries, and a torn attempt is never published.
+
+Run over both stores (SQLite and PostgreSQL): the claim number comes from the store's own audit trail,
+and the publish check runs inside ``succeed``'s transaction, which must roll back when it fails.
+"""
+
+from __future__ import annotations
+
+import json
+import tarfile
+
+import numpy as np
+import pytest
+
+from workers.jobs import QUEUED, RUNNING, WorkerInfo
+from workers.layout import CHUNK_FILES, JobPaths, TornAttempt, finish_attempt, publish, verify_attempt
+
+W = WorkerInfo("w", "h", 1)
+
+
+def test_claim_numbers_keep_counting_across_retries(store, new_job):
+    job = store.create_job(new_job())[0]
+    seen = []
+    for _ in range(3):
+        got = store.claim(W, 30)
+        assert got.id == job.id
+        seen.append((got.attempts, got.run_no))
+        store.cancel(job.id)
+        store.retry(job.id)
+    # :retry resets the attempt count (the user's budget) but never the folder number.
+    assert seen == [(1, 1), (1, 2), (1, 3)]
+
+
+def _attempt(tmp_path, video_id: str = "clip", n_chunks: int = 2):
+    """A small but complete attempt folder, as the pipeline leaves it, made publishable."""
+    work = tmp_path / "attempts" / "1"
+    folder = work / video_id
+    folder.mkdir(parents=True)
+    chunks = []
+    for k in range(n_chunks):
+        key = f"{video_id}-{k:04d}"
+        for f in (*CHUNK_FILES, "start.jpg"):
+            path = folder / f"{key}.{f}"
+            if f == "trace.npy":
+                np.save(path, np.zeros((400, 32, 3), np.float32))
+            else:
+                path.write_bytes(f"{key} {f}".encode())
+        chunks.append({"key": key, "frames": [16 * k, 16 * k + 16], "mode": "3d", "reason": None})
+    manifest = {"video_id": video_id, "status": "done", "n_chunks": n_chunks, "chunks": chunks}
+    (folder / "manifest.json").write_text(json.dumps(manifest))
+    finish_attempt(work, "job", 1, video_id, manifest)
+    return work, folder
+
+
+def test_whole_attempt_passes_and_publishes(tmp_path):
+    work, _ = _attempt(tmp_path)
+    verify_attempt(work, "clip")
+    publish(work, tmp_path / "result", "clip")
+    with tarfile.open(tmp_path / "result" / "archive.tar") as tar:
+        assert len(tar.getnames()) == 2 * (len(CHUNK_FILES) + 1) + 1
+
+
+@pytest.mark.parametrize("tear,needle", [
+    ("before_archive", "chunk clip-0000 lacks trace.npy"),
+    ("after_archive", "archive and files disagree on clip-0000.start.jpg"),
+    ("archive_cut", "archive's size differs"),
+])
+def test_torn_attempt_is_refused(tmp_path, tear, needle):
+    work, folder = _attempt(tmp_path)
+    if tear == "before_archive":
+        (folder / "clip-0000.trace.npy").unlink()
+        manifest = json.loads((folder / "manifest.json").read_text())
+        finish_attempt(work, "job", 1, "clip", manifest)  # the archive is rebuilt without the file
+    elif tear == "after_archive":
+        (folder / "clip-0000.start.jpg").unlink()  # an optional file: only the archive tells
+    else:
+        with open(work / "archive.tar", "r+b") as f:
+            f.truncate(1024)
+    with pytest.raises(TornAttempt, match=needle):
+        publish(work, tmp_path / "result", "clip")
+    assert not (tmp_path / "result").exists() and work.exists()
+
+
+def test_a_failed_publish_check_rolls_the_success_back(store, new_job, tmp_path):
+    """``succeed`` runs the check under the row lock; a torn folder leaves the job running under the same
+    lease (the worker then records a retryable failure), with nothing published."""
+    job = store.create_job(new_job())[0]
+    claimed = store.claim(W, 30)
+    work, folder = _attempt(tmp_path)
+    (folder / "clip-0001.json").unlink()
+    paths = JobPaths(tmp_path, job.id)
+    with pytest.raises(TornAttempt):
+        store.succeed(job.id, claimed.lease_token, {"chunks": 2}, lambda: publish(work, paths.result, "clip"))
+    now = store.get_job(job.id)
+    assert now.status == RUNNING and now.lease_token == claimed.lease_token and not paths.result.exists()
+    assert store.fail(job.id, claimed.lease_token, "attempt is incomplete", retry=True, backoff_s=0) == QUEUED
