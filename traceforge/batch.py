@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Callable
 
 from .config import VERSION, Config, to_dict
+from .errors import is_setup_error
 from .io import discover
 from .io.errors import InputError
 from .pipeline import process_input
@@ -39,9 +40,28 @@ class InputResult:
 
 def describe_error(e: BaseException) -> str:
     """A one-line, human-readable reason for a failed input."""
-    if isinstance(e, InputError):
+    if isinstance(e, InputError) or is_setup_error(e):
         return str(e)
     return f"{type(e).__name__}: {e}"
+
+
+def preflight(cfg: Config) -> None:
+    """Raise a set-up error (:data:`~traceforge.errors.SETUP_ERRORS`) before any input is read: an
+    unknown or uninstalled tracker or pose backend, or a learned tracker without its weights."""
+    from .registry import CAMERAS
+    from .tracking import pick_tracker
+
+    tracker = pick_tracker(cfg)
+    check = getattr(tracker, "check_ready", None)
+    if check is not None:
+        check()
+    if cfg.pose not in ("auto", "none"):
+        entry = CAMERAS.get(cfg.pose)
+        hint = entry.install_hint()
+        if hint:
+            from .deps import MissingDependency
+
+            raise MissingDependency(f"{CAMERAS.kind} backend '{cfg.pose}' is unavailable: {hint}")
 
 
 def run_one(path: Path, out: Path, video_id: str, cfg: Config, events=None) -> InputResult:
@@ -54,7 +74,9 @@ def run_one(path: Path, out: Path, video_id: str, cfg: Config, events=None) -> I
                           reason=_two_d_reason(m) or m.get("reason"))
     except Exception as e:  # noqa: BLE001 - a bad video must never stop the batch
         reason = describe_error(e)
-        if not isinstance(e, InputError):
+        if is_setup_error(e):
+            log.error("%s failed: %s", path, reason)
+        elif not isinstance(e, InputError):
             log.error("%s failed:\n%s", path, traceback.format_exc())
         w = VideoWriter(out, video_id)
         w.publish({"video_id": video_id, "source": str(path), "status": "failed", "reason": reason,
@@ -95,6 +117,7 @@ def plan(paths: list[Path], out: Path, overwrite: bool) -> tuple[list[tuple[Path
 def run_batch(paths: list[Path], out: Path, cfg: Config, jobs: int = 1, overwrite: bool = False,
               on_event: Callable[[dict], None] | None = None) -> list[InputResult]:
     """Process every input under ``paths`` into ``out``; returns one result per input, in order."""
+    preflight(cfg)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     n = clean_partials(out)

@@ -8,7 +8,7 @@ import logging
 import sys
 from pathlib import Path
 
-from .config import ConfigError, load_config, to_dict
+from .config import load_config, to_dict
 
 
 def _progress_ui():
@@ -24,9 +24,10 @@ def _progress_ui():
 
 
 def cmd_process(args: argparse.Namespace) -> int:
+    from rich.markup import escape
     from rich.table import Table
 
-    from .batch import run_batch
+    from .batch import preflight, run_batch
 
     cfg = load_config(args.config)
     if args.pose:
@@ -41,6 +42,7 @@ def cmd_process(args: argparse.Namespace) -> int:
         cfg.depth_topic = args.depth_topic
     if args.previews:
         cfg.output.previews = True
+    preflight(cfg)  # a set-up error is one line before any progress display (main() prints it)
     console, prog = _progress_ui()
     state = {"chunks": 0, "3d": 0}
     with prog:
@@ -67,7 +69,9 @@ def cmd_process(args: argparse.Namespace) -> int:
     for r in results:
         style = {"done": "green", "skipped": "cyan", "failed": "red"}[r.status]
         reason = (r.reason or "").replace(r.path + ": ", "")
-        table.add_row(Path(r.path).name, f"[{style}]{r.status}[/{style}]", str(r.n_chunks), str(r.n_3d), str(r.n_2d), reason)
+        # Reasons are plain text: '[learned]' in an install hint must not be taken for rich markup.
+        table.add_row(escape(Path(r.path).name), f"[{style}]{r.status}[/{style}]", str(r.n_chunks), str(r.n_3d),
+                      str(r.n_2d), escape(reason))
     from rich.console import Console
 
     out = Console(width=None if sys.stdout.isatty() else 160)
@@ -149,10 +153,12 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     level = [logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)]
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    from .errors import SETUP_ERRORS
+
     try:
         return args.func(args)
-    except ConfigError as e:
-        print(f"traceforge: {e}", file=sys.stderr)
+    except SETUP_ERRORS as e:  # the user's set-up: one line that says what to do, no traceback
+        print(f"traceforge {args.command}: {e}", file=sys.stderr)
         return 2
 
 

@@ -202,6 +202,11 @@ class ModelSlot:
                 self._device = choose_device(self.device_pref)
         return self._device
 
+    def check(self) -> None:
+        """Raise :class:`MissingWeights` now (before a batch starts) when the checkpoint is unusable."""
+        if self._model is None:
+            weights_path(self.weights, self.env_var, self.label)
+
     def get(self) -> Any:
         if self._model is None:
             path = weights_path(self.weights, self.env_var, self.label)

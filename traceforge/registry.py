@@ -29,13 +29,17 @@ class Entry:
     requires: tuple[str, ...]
     auto_priority: int | None  # lower is tried first by "auto"; None: never chosen by "auto"
     summary: str
+    setting: str | None = None  # what else must be set before it runs, e.g. a weights variable
 
     def missing(self) -> list[str]:
         return [m for m in self.requires if not available(m)]
 
     def install_hint(self) -> str | None:
         miss = self.missing()
-        return "; ".join(sorted({hint(m) for m in miss})) if miss else None
+        if not miss:
+            return None
+        hint_ = "; ".join(sorted({hint(m) for m in miss}))
+        return f"{hint_}; then set {self.setting}" if self.setting else hint_
 
 
 class Registry(Generic[T]):
@@ -46,11 +50,14 @@ class Registry(Generic[T]):
         self._loaded = False
 
     def register(
-        self, name: str, *, requires: tuple[str, ...] = (), auto_priority: int | None = None
+        self, name: str, *, requires: tuple[str, ...] = (), auto_priority: int | None = None,
+        setting: str | None = None,
     ) -> Callable[[type], type]:
+        """``setting``: what a user must set besides installing ``requires`` (named in every hint)."""
+
         def deco(cls: type) -> type:
             doc = (cls.__doc__ or "").strip().splitlines()
-            self._entries[name] = Entry(name, cls, requires, auto_priority, doc[0] if doc else "")
+            self._entries[name] = Entry(name, cls, requires, auto_priority, doc[0] if doc else "", setting)
             cls.name = name
             return cls
 

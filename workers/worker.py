@@ -67,11 +67,10 @@ def _deep_merge(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
 
 def is_permanent(e: BaseException) -> bool:
     """Errors that fail the job at once: retrying cannot help."""
-    from traceforge.config import ConfigError
+    from traceforge.errors import is_setup_error
     from traceforge.io.errors import InputError
-    from traceforge.registry import UnknownBackend
 
-    return isinstance(e, (InputError, ConfigError, UnknownBackend, AttemptDirError))
+    return isinstance(e, (InputError, AttemptDirError)) or is_setup_error(e)
 
 
 def describe(e: BaseException, job: Job, input_path: Path, data_dir: Path | None = None) -> str:
@@ -80,7 +79,9 @@ def describe(e: BaseException, job: Job, input_path: Path, data_dir: Path | None
     other paths under the data folder as ``DATA/...``."""
     from traceforge.io.errors import InputError
 
-    msg = str(e) if isinstance(e, (InputError, AttemptDirError)) else f"{type(e).__name__}: {e}"
+    from traceforge.errors import is_setup_error
+
+    msg = str(e) if isinstance(e, (InputError, AttemptDirError)) or is_setup_error(e) else f"{type(e).__name__}: {e}"
     msg = msg.replace(str(input_path), job.input_name).replace(f"{input_path.parent}{os.sep}", "")
     if data_dir is not None:
         for d in {str(Path(data_dir)), str(Path(data_dir).resolve())}:

@@ -128,3 +128,23 @@ def test_auto_picks_colmap_for_rgb():
     info = SourceInfo(path=Path("x.mp4"), kind="video", fps=30, width=320, height=240)
     cam, why = pick_camera(Config(), info)
     assert cam is not None and cam.name == "colmap", why
+
+
+def test_an_unexpected_crash_is_loud_and_marked(caplog, monkeypatch, scene):
+    """A bug inside the backend (here an injected fault in the reconstruction step) is logged at WARNING
+    with its traceback and recorded in the chunk's quality, not passed off as an honest 2D reason."""
+    import logging
+
+    from traceforge.camera import _sfm
+
+    def fault(*a, **k):
+        raise RuntimeError("injected fault")
+
+    monkeypatch.setattr(_sfm, "reconstruct", fault)
+    seq = scene(width=160, height=120, n_frames=12, camera="orbit", seed=4)
+    with caplog.at_level(logging.WARNING, logger="traceforge"):
+        cams, _, _ = run_backend(seq, seq.K)
+    assert not cams.ok and cams.reason == "structure from motion crashed (RuntimeError: injected fault)"
+    assert cams.quality["backend_error"] == "RuntimeError: injected fault"
+    rec = [r for r in caplog.records if "colmap backend crashed on frames 0-12" in r.getMessage()]
+    assert rec and rec[0].levelno == logging.WARNING and rec[0].exc_info is not None

@@ -50,9 +50,14 @@ class ColmapBackend:
             return self._estimate(clip, tracks, K, base)
         except SfmFailure as e:
             return Cameras(ok=False, reason=e.reason, quality=e.quality, K=K, **base)
-        except Exception as e:  # never let a reconstruction failure escape: the chunk becomes 2D
-            log.debug("colmap backend failed", exc_info=True)
-            return Cameras(ok=False, reason=f"structure from motion failed ({type(e).__name__}: {e})", K=K, **base)
+        except Exception as e:  # noqa: BLE001 - one chunk's crash must not lose the video: it becomes 2D
+            # Not an expected failure (those are SfmFailure): a bug or a pycolmap problem. Say so loudly,
+            # with the traceback, and mark the chunk, so it does not pass for an honest "no parallax".
+            log.warning("colmap backend crashed on frames %d-%d; the chunk is written as 2D",
+                        clip.chunk.start, clip.chunk.end, exc_info=True)
+            why = f"{type(e).__name__}: {e}"
+            return Cameras(ok=False, reason=f"structure from motion crashed ({why})", K=K,
+                           quality={"backend_error": why}, **base)
 
     def _estimate(self, clip: Clip, tracks: Tracks, K: np.ndarray | None, base: dict) -> Cameras:
         from ..tracking.lk import gray_frames

@@ -243,7 +243,8 @@ def load_vggt(path, device: str):
     return model.eval().to(device)
 
 
-@CAMERAS.register("vggt", requires=("torch", "vggt"), auto_priority=20)
+@CAMERAS.register("vggt", requires=("torch", "vggt"), auto_priority=20,
+                  setting=f"{ENV_WEIGHTS} (or learned.vggt_weights) to a local checkpoint file")
 class VGGTBackend:
     """VGGT: depth, intrinsics and poses from RGB (relative scale; metric when the clip has depth)."""
 

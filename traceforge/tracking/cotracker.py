@@ -44,7 +44,8 @@ def is_online(model) -> bool:
     return type(model).__name__ == "CoTrackerOnlinePredictor" or bool(getattr(model, "online", False))
 
 
-@TRACKERS.register("cotracker3", requires=("torch", "cotracker"), auto_priority=50)
+@TRACKERS.register("cotracker3", requires=("torch", "cotracker"), auto_priority=50,
+                   setting=f"{ENV_WEIGHTS} (or learned.cotracker_weights) to a local checkpoint file")
 class CoTrackerBackend:
     """CoTracker3: learned tracking of the query grid through occlusions (needs local weights)."""
 
@@ -55,6 +56,10 @@ class CoTrackerBackend:
         self.learned = learned or LearnedConfig.from_env(base=cfg.learned)
         self._slot = ModelSlot("cotracker", "CoTracker3", ENV_WEIGHTS, self.learned.cotracker_weights, self.learned.device,
                                load_cotracker, model)
+
+    def check_ready(self) -> None:
+        """Fail before a batch starts when the weights are not there (:class:`MissingWeights`)."""
+        self._slot.check()
 
     def device(self) -> str:
         return self._slot.device()
