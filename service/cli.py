@@ -154,9 +154,7 @@ def add_commands(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser
     s.set_defaults(func=cmd_serve)
 
     w = subparsers.add_parser("worker", help="run one worker (with --db postgresql://... on any machine)")
-    add_worker_arguments(w)
-    w.add_argument("--max-jobs", type=int, default=0, help="exit after this many jobs (0: never)")
-    w.add_argument("--exit-when-idle", action="store_true", help="exit when no job is runnable")
+    add_worker_arguments(w, standalone=True)
     w.set_defaults(func=cmd_worker)
 
     sub = subparsers.add_parser("submit", help="queue local inputs as jobs and follow them to the end")

@@ -29,7 +29,7 @@ def cmd_process(args: argparse.Namespace) -> int:
 
     from .batch import preflight, run_batch
 
-    cfg = load_config(args.config)
+    cfg = load_config(args.config, args.set)
     if args.pose:
         cfg.pose = args.pose
     if args.tracker:
@@ -95,7 +95,7 @@ def cmd_backends(args: argparse.Namespace) -> int:
 
 
 def cmd_config(args: argparse.Namespace) -> int:
-    print(json.dumps(to_dict(load_config(args.config)), indent=2))
+    print(json.dumps(to_dict(load_config(args.config, args.set)), indent=2))
     return 0
 
 
@@ -117,6 +117,9 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("paths", nargs="+", type=Path, help="video, image folder, TUM folder, .mcap, or a directory of them")
     pr.add_argument("--out", type=Path, required=True, help="output folder")
     pr.add_argument("--config", type=Path, help="JSON or TOML config (any subset; see `traceforge config`)")
+    pr.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="override one config field, e.g. --set chunk.window=32 --set track.fb_max_px=0.5 "
+                         "(repeatable; applied over --config; values are JSON when they parse)")
     pr.add_argument("--pose", help="depth/pose backend: auto, sensor, colmap, vggt, or none for 2D only (see `traceforge backends`)")
     pr.add_argument("--tracker", help="tracker: auto, lk, cotracker3")
     pr.add_argument("--chunking", choices=["events", "fixed"],
@@ -133,6 +136,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser("config", help="print the resolved configuration")
     c.add_argument("--config", type=Path)
+    c.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="as for process")
     c.set_defaults(func=cmd_config)
 
     d = sub.add_parser("demo", help="render a small synthetic RGB-D scene and a video to try the pipeline on")

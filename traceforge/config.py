@@ -8,10 +8,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import tomllib
+import types
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from .backend_config import ColmapConfig
 from .learned import LearnedConfig
@@ -23,7 +26,7 @@ VERSION = "0.1.0"
 class ChunkConfig:
     """How a video is cut into chunks when no segments are given."""
 
-    method: str = "events"
+    method: Literal["events", "fixed"] = "events"
     """Chunker without given segments: "events" cuts where something moves on its own (camera motion
     alone does not count; see ``events`` and :mod:`traceforge.chunking.events`); "fixed" cuts windows of
     ``window`` frames every ``stride`` frames. Segments given in a sidecar always win."""
@@ -108,7 +111,7 @@ class InstructionConfig:
     """After this many chunks in a row that could not reach the model, later chunks skip it..."""
     breaker_cooldown_s: float = 120.0
     """... for this long, seconds."""
-    response_format: str = "json_schema"
+    response_format: Literal["json_schema", "json_object", "none"] = "json_schema"
     """"json_schema" (strict schema), "json_object" (any JSON; older servers) or "none"."""
     temperature: float = 0.2
     """Sampling temperature."""
@@ -180,7 +183,7 @@ class PoseConfig:
 class RetimeConfig:
     """Arc-length retiming of the per-frame traces to a fixed number of steps."""
 
-    mode: str = "spread"
+    mode: Literal["spread", "interval"] = "spread"
     """"spread": steps span the whole chunk at equal arc length; "interval": the public reference
     code's convention (fixed arc-length interval in (u/W, v/H, Z), first ``steps`` samples)."""
     steps: int = 32
@@ -242,29 +245,66 @@ def to_dict(cfg: Config) -> dict[str, Any]:
 
 
 def from_dict(data: dict[str, Any], cls: type = Config, where: str = "config") -> Any:
-    """Build ``cls`` from a (partial) nested dict, rejecting unknown keys with their path."""
+    """Build ``cls`` from a (partial) nested dict, rejecting unknown keys, values of the wrong type
+    (a bool for a number, a string for a number...) and values outside a field's choices, each with
+    the key's full path."""
     if not isinstance(data, dict):
         raise ConfigError(f"{where}: expected a table/object, got {type(data).__name__}")
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - set(fields))
     if unknown:
         raise ConfigError(f"{where}: unknown key(s) {', '.join(unknown)}; known: {', '.join(fields)}")
+    hints = typing.get_type_hints(cls)
     kwargs = {}
-    defaults = cls()
     for name, value in data.items():
-        current = getattr(defaults, name)
-        if dataclasses.is_dataclass(current):
-            kwargs[name] = from_dict(value, type(current), f"{where}.{name}")
+        hint = hints[name]
+        if dataclasses.is_dataclass(hint):
+            kwargs[name] = from_dict(value, hint, f"{where}.{name}")
         else:
-            if current is not None and value is not None and not isinstance(value, type(current)):
-                if isinstance(current, float) and isinstance(value, int):
-                    value = float(value)
-                else:
-                    raise ConfigError(
-                        f"{where}.{name}: expected {type(current).__name__}, got {value!r}"
-                    )
-            kwargs[name] = value
+            kwargs[name] = check_value(hint, value, f"{where}.{name}")
     return cls(**kwargs)
+
+
+def check_value(hint: Any, value: Any, where: str) -> Any:
+    """``value`` checked against a field's annotation (int, float, bool, str, Literal, ``X | None``);
+    returns it (an int given for a float becomes a float). Raises :class:`ConfigError`."""
+    origin = typing.get_origin(hint)
+    if origin is typing.Union or origin is types.UnionType:
+        options = typing.get_args(hint)
+        if value is None and type(None) in options:
+            return None
+        problems = []
+        for option in options:
+            if option is type(None):
+                continue
+            try:
+                return check_value(option, value, where)
+            except ConfigError as e:
+                problems.append(str(e))
+        raise ConfigError(problems[0] if len(problems) == 1 else f"{where}: got {value!r}, which fits none of "
+                          f"{' | '.join(getattr(o, '__name__', str(o)) for o in options)}")
+    if origin is Literal:
+        choices = typing.get_args(hint)
+        if value not in choices:
+            raise ConfigError(f"{where}: expected one of {', '.join(map(repr, choices))}, got {value!r}")
+        return value
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ConfigError(f"{where}: expected a finite number, got {value!r}")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a string, got {value!r}")
+        return value
+    raise TypeError(f"{where}: config fields of type {hint!r} are not supported")  # a bug in Config itself
 
 
 def read_config_dict(path: Path | None) -> dict[str, Any]:
@@ -283,6 +323,38 @@ def read_config_dict(path: Path | None) -> dict[str, Any]:
     return data
 
 
-def load_config(path: Path | None) -> Config:
-    """Read a JSON or TOML config file (any subset of the fields); None gives the defaults."""
-    return from_dict(read_config_dict(path), Config, str(path) if path else "config")
+def parse_overrides(items: list[str] | tuple[str, ...] | None) -> dict[str, Any]:
+    """``["section.key=value", ...]`` (``--set``) as a partial config dict. A value is read as JSON when
+    it parses (``3``, ``0.5``, ``true``, ``null``, ``"text"``), else taken as a plain string."""
+    out: dict[str, Any] = {}
+    for item in items or ():
+        key, eq, raw = item.partition("=")
+        parts = key.strip().split(".")
+        if not eq or not all(parts):
+            raise ConfigError(f"--set {item!r}: expected section.key=value, e.g. chunk.window=32")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        node = out
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"--set {item!r}: {part} is set both as a value and as a section")
+        node[parts[-1]] = value
+    return out
+
+
+def deep_merge(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
+    """``b`` over ``a``, section by section (neither is changed)."""
+    out = dict(a)
+    for k, v in b.items():
+        out[k] = deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def load_config(path: Path | None, overrides: list[str] | tuple[str, ...] | None = None) -> Config:
+    """Read a JSON or TOML config file (any subset of the fields), then ``--set`` overrides on top;
+    None and no overrides give the defaults. Every value is checked (:func:`from_dict`)."""
+    raw = deep_merge(read_config_dict(path), parse_overrides(overrides))
+    return from_dict(raw, Config, str(path) if path else "config")

@@ -18,7 +18,7 @@ import logging
 import os
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Literal
 
 log = logging.getLogger(__name__)
 
@@ -48,7 +48,7 @@ class LearnedConfig:
     Env ``TRACEFORGE_COTRACKER_WEIGHTS``."""
     device: str = "auto"
     """"auto" (CUDA when available, else CPU with a warning), "cuda", "cuda:1", "cpu"; env ``TRACEFORGE_DEVICE``."""
-    dtype: str = "auto"
+    dtype: Literal["auto", "bfloat16", "bf16", "float16", "fp16", "float32", "fp32"] = "auto"
     """"auto" (bf16 on Ampere+ GPUs, fp16 on older GPUs, fp32 on CPU), "bfloat16", "float16" or
     "float32"; env ``TRACEFORGE_DTYPE``."""
     window: int = 48

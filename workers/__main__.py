@@ -12,9 +12,7 @@ from .worker import run_worker
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m workers", description="Run one TraceForge worker.")
-    add_worker_arguments(p)
-    p.add_argument("--max-jobs", type=int, default=0, help="exit after this many jobs (0: never)")
-    p.add_argument("--exit-when-idle", action="store_true", help="exit when the queue has no runnable job")
+    add_worker_arguments(p, standalone=True)
     p.add_argument("--parent-pid", type=int, help=argparse.SUPPRESS)
     p.add_argument("-v", "--verbose", action="count", default=0, help="info (-v) or debug (-vv) log output")
     args = p.parse_args(argv)

@@ -34,6 +34,8 @@ class WorkerSettings:
     db_url: str | None = None
     config_path: Path | None = None
     """Base pipeline config (JSON/TOML); a job's own ``config`` option is merged over it."""
+    config_set: tuple[str, ...] = ()
+    """``section.key=value`` overrides of the base config (``--set``), applied over ``config_path``."""
     lease_s: float = DEFAULT_LEASE_S
     """A claimed job is re-queued this long after the worker's last heartbeat."""
     heartbeat_s: float = DEFAULT_HEARTBEAT_S
@@ -68,14 +70,18 @@ class WorkerSettings:
                              "or every job would be re-queued while it runs")
 
 
-def add_worker_arguments(p: argparse.ArgumentParser, with_data: bool = True) -> None:
-    """Flags shared by ``traceforge worker`` and ``traceforge serve``."""
+def add_worker_arguments(p: argparse.ArgumentParser, with_data: bool = True, standalone: bool = False) -> None:
+    """Flags of ``traceforge worker`` (``standalone``: also ``--max-jobs``, ``--exit-when-idle``) and of
+    ``traceforge serve``, declared once here."""
     if with_data:
         p.add_argument("--data", type=Path, required=True, help="data folder (shared storage with several machines)")
         p.add_argument("--db", default=os.environ.get("TRACEFORGE_DB") or None,
                        help="job store URL: postgresql://user@host/db[?schema=NAME] [env TRACEFORGE_DB; "
                             "default: SQLite in DATA]")
     p.add_argument("--config", type=Path, help="base pipeline config for the jobs (JSON or TOML)")
+    p.add_argument("--set", dest="config_set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override one field of the base config, e.g. --set instructions.model=qwen2.5-vl "
+                        "(repeatable; values are JSON when they parse)")
     p.add_argument("--lease-s", type=float, default=_env_float("TRACEFORGE_LEASE_S", DEFAULT_LEASE_S),
                    help="lease length, seconds [env TRACEFORGE_LEASE_S, default %(default)s]")
     p.add_argument("--heartbeat-s", type=float, default=_env_float("TRACEFORGE_HEARTBEAT_S", DEFAULT_HEARTBEAT_S),
@@ -90,11 +96,15 @@ def add_worker_arguments(p: argparse.ArgumentParser, with_data: bool = True) -> 
                         "workers default to 10 so the API stays responsive]")
     p.add_argument("--backoff-s", type=float, default=_env_float("TRACEFORGE_BACKOFF_S", 5.0),
                    help="first retry delay after a transient error [env TRACEFORGE_BACKOFF_S, default %(default)s]")
+    if standalone:
+        p.add_argument("--max-jobs", type=int, default=0, help="exit after this many jobs (0: never)")
+        p.add_argument("--exit-when-idle", action="store_true", help="exit when no job is runnable")
 
 
 def settings_from_args(args: argparse.Namespace) -> WorkerSettings:
     return WorkerSettings(
-        data_dir=args.data, db_url=args.db, config_path=args.config, lease_s=args.lease_s,
+        data_dir=args.data, db_url=args.db, config_path=args.config,
+        config_set=tuple(getattr(args, "config_set", None) or ()), lease_s=args.lease_s,
         heartbeat_s=args.heartbeat_s, poll_s=args.poll_s, backoff_s=args.backoff_s,
         cancel_check_s=min(2.0, args.heartbeat_s), cancel_grace_s=args.cancel_grace_s,
         max_jobs=getattr(args, "max_jobs", 0) or 0, exit_when_idle=getattr(args, "exit_when_idle", False),
@@ -109,6 +119,8 @@ def worker_argv(s: WorkerSettings) -> list[str]:
             "--poll-s", str(s.poll_s), "--backoff-s", str(s.backoff_s), "--cancel-grace-s", str(s.cancel_grace_s)]
     if s.config_path:
         argv += ["--config", str(s.config_path)]
+    for item in s.config_set:
+        argv += ["--set", item]
     if s.nice:
         argv += ["--nice", str(s.nice)]
     return argv

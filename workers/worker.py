@@ -47,22 +47,15 @@ def job_config(base: Any, options: dict[str, Any]) -> Any:
     (:mod:`traceforge.job_config`): a job may never set the operator's endpoints, variables or paths,
     even one queued before the check existed. A refused key fails the job (``ConfigError``).
     """
-    from traceforge.config import from_dict, to_dict
+    from traceforge.config import deep_merge, from_dict, to_dict
     from traceforge.job_config import check_job_config
 
-    merged = _deep_merge(to_dict(base), check_job_config(options.get("config"), "options.config"))
+    merged = deep_merge(to_dict(base), check_job_config(options.get("config"), "options.config"))
     cfg = from_dict(merged)
     for key in ("pose", "tracker", "color_topic", "depth_topic"):
         if options.get(key):
             setattr(cfg, key, options[key])
     return cfg
-
-
-def _deep_merge(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
-    out = dict(a)
-    for k, v in b.items():
-        out[k] = _deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
 
 
 def is_permanent(e: BaseException) -> bool:
@@ -103,9 +96,9 @@ class Worker:
 
     def base_config(self) -> Any:
         if self._base_cfg is None:
-            from traceforge.config import Config, from_dict, read_config_dict
+            from traceforge.config import Config, deep_merge, from_dict, parse_overrides, read_config_dict
 
-            raw = read_config_dict(self.s.config_path)
+            raw = deep_merge(read_config_dict(self.s.config_path), parse_overrides(self.s.config_set))
             self._base_cfg = from_dict(raw, Config, str(self.s.config_path or "config"))
             # Previews are on by default in the service (the web page shows them); a --config file that
             # sets output.previews, or a job's options.config, decides for itself.

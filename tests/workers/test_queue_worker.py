@@ -198,3 +198,26 @@ def test_lease_sees_cancel_between_heartbeats_and_abandons_a_stuck_pipeline(stor
         assert lease.should_cancel() and time.monotonic() - t0 < 1, "cancel seen long before the 10 s heartbeat"
         assert lease.lost_reason == "job canceled"
         assert stuck.wait(3), "a pipeline that ignores the cancel must be abandoned"
+
+
+def test_worker_set_overrides_reach_the_base_config_and_child_workers(tmp_path, fast_cfg):
+    import argparse
+
+    from workers.settings import add_worker_arguments, settings_from_args, worker_argv
+
+    p = argparse.ArgumentParser()
+    add_worker_arguments(p, standalone=True)
+    args = p.parse_args(["--data", str(tmp_path), "--config", str(fast_cfg), "--set", "chunk.window=8",
+                         "--set", "instructions.model=qwen2.5-vl", "--max-jobs", "2"])
+    s = settings_from_args(args)
+    assert s.max_jobs == 2 and s.config_set == ("chunk.window=8", "instructions.model=qwen2.5-vl")
+    again = settings_from_args(p.parse_args(worker_argv(s)))  # what serve hands its local workers
+    assert again.config_set == s.config_set
+    from workers.jobs import open_store
+
+    store = open_store(tmp_path)
+    try:
+        cfg = Worker(again, store=store).base_config()
+    finally:
+        store.close()
+    assert cfg.chunk.window == 8 and cfg.chunk.method == "fixed" and cfg.instructions.model == "qwen2.5-vl"
