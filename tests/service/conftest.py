@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 import pytest
-from svc_helpers import Server
+from svc_helpers import Server, upload, wait_job
 
 
 @pytest.fixture(scope="session")
@@ -46,3 +46,12 @@ def alice(server):
 def bob(server):
     with server.client("bob") as c:
         yield c
+
+
+@pytest.fixture(scope="session")
+def done_job(server, clips) -> dict:
+    """A succeeded job of alice's (the 2-chunk clip) on the shared server."""
+    with server.client("alice") as c:
+        job = wait_job(c, upload(c, clips["clip"]).json()["id"])
+    assert job["status"] == "succeeded", job
+    return job

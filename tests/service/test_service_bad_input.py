@@ -11,13 +11,6 @@ import pytest
 from svc_helpers import MAX_UPLOAD_MB, TOKENS, upload, wait_job
 
 
-@pytest.fixture(scope="module")
-def done_job(server, clips):
-    with server.client("alice") as c:
-        job = upload(c, clips["clip"]).json()
-        return wait_job(c, job["id"])
-
-
 def _detail(r: httpx.Response) -> str:
     return json.dumps(r.json()["detail"])
 
