@@ -17,7 +17,7 @@ from pathlib import Path
 from workers.jobs import DEFAULT_MAX_ATTEMPTS
 from workers.settings import add_worker_arguments, settings_from_args
 
-from .settings import DEFAULT_MAX_UPLOAD_MB
+from .settings import DEFAULT_MAX_UPLOAD_MB, DEFAULT_UPLOAD_IDLE_S
 
 log = logging.getLogger(__name__)
 
@@ -32,7 +32,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     from .settings import ServiceSettings
 
     settings = ServiceSettings.from_env(args.data, args.db, max_upload_bytes=int(args.max_upload_mb * 2**20),
-                                        max_attempts=args.max_attempts)
+                                        max_attempts=args.max_attempts, upload_idle_s=args.upload_idle_s)
     store = open_store(args.data, args.db)  # creates the schema before any worker polls it
     app = create_app(settings, store)
     workers = None
@@ -134,6 +134,16 @@ def cmd_token(args: argparse.Namespace) -> int:
     return 0
 
 
+def _positive_float(raw: str | float) -> float:
+    try:
+        value = float(raw)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{raw!r} is not a number") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"{raw!r} must be a positive number of seconds")
+    return value
+
+
 def _data_db(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", type=Path, required=True, help="data folder")
     p.add_argument("--db", default=os.environ.get("TRACEFORGE_DB") or None,
@@ -149,6 +159,10 @@ def add_commands(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser
     s.add_argument("--port", type=int, default=8000, help="listen port (default %(default)s)")
     s.add_argument("--workers", type=int, default=1, help="local worker processes, restarted if they die (default 1)")
     s.add_argument("--max-upload-mb", type=float, default=DEFAULT_MAX_UPLOAD_MB, help="upload size limit, MiB")
+    s.add_argument("--upload-idle-s", type=_positive_float,
+                   default=os.environ.get("TRACEFORGE_UPLOAD_IDLE_S") or DEFAULT_UPLOAD_IDLE_S,
+                   help="abandon an upload whose body sends nothing for this long, 400 "
+                        "[env TRACEFORGE_UPLOAD_IDLE_S; default %(default)s]")
     s.add_argument("--max-attempts", type=int, default=DEFAULT_MAX_ATTEMPTS, help="attempts per job (default 3)")
     s.add_argument("--no-access-log", action="store_true", help="do not log every request")
     s.set_defaults(func=cmd_serve)

@@ -19,7 +19,7 @@ from workers.layout import JobPaths, incoming_dir
 
 from .deps import current_owner, in_thread, owned_job, remove_job_files, settings_of, store_of
 from .options import JobOptions, OptionsError, parse_options
-from .upload import Received, UploadError, receive_multipart, safe_name, sniff
+from .upload import BodyIdleTimeout, Received, UploadError, idle_limited, receive_multipart, safe_name, sniff
 from .views import JobList, JobOut, Status, decode_page_token, encode_page_token, job_out
 
 log = logging.getLogger(__name__)
@@ -63,10 +63,14 @@ async def create_job(request: Request, owner: str = Depends(current_owner),
         # Rejected before reading a byte; the connection is closed rather than drained.
         raise HTTPException(413, f"request body of {declared} bytes exceeds the upload limit of "
                                  f"{s.max_upload_bytes} bytes", headers={"Connection": "close"})
-    body = request.stream()
+    body = idle_limited(request.stream(), s.upload_idle_s)
     try:
         got = await receive_multipart(body, request.headers.get("content-type", ""), incoming_dir(s.data_dir),
                                       s.max_upload_bytes, s.max_options_bytes)
+    except BodyIdleTimeout as e:
+        # Nothing more is coming: answer and close the connection (its body was never completed).
+        log.info("upload abandoned: %s", e)
+        raise HTTPException(e.status, str(e), headers={"Connection": "close"}) from None
     except UploadError as e:
         drained = 0
         try:
@@ -74,7 +78,7 @@ async def create_job(request: Request, owner: str = Depends(current_owner),
                 drained += len(chunk)
                 if drained > DRAIN_MAX:
                     break
-        except Exception:  # noqa: BLE001 - the client went away
+        except Exception:  # noqa: BLE001 - the client went away or went silent
             pass
         raise HTTPException(e.status, str(e)) from None
     try:

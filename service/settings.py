@@ -9,6 +9,7 @@ from pathlib import Path
 from workers.jobs import DEFAULT_MAX_ATTEMPTS
 
 DEFAULT_MAX_UPLOAD_MB = 2048.0
+DEFAULT_UPLOAD_IDLE_S = 30.0
 
 
 def _env_float(name: str, default: float) -> float:
@@ -26,6 +27,8 @@ class ServiceSettings:
     """Largest accepted upload (the file part); larger ones get 413."""
     max_attempts: int = DEFAULT_MAX_ATTEMPTS
     """Attempts a new job may use before it is failed."""
+    upload_idle_s: float = DEFAULT_UPLOAD_IDLE_S
+    """An upload whose body sends nothing for this long is abandoned (400 ``RequestTimeout``)."""
     max_options_bytes: int = 64 * 1024
     """Largest accepted ``options`` form field."""
     default_page_size: int = 50

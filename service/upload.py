@@ -2,7 +2,8 @@
 
 The body is parsed incrementally (``python_multipart``) as it arrives; the ``file`` part goes
 straight into a temporary file under ``DATA/incoming/`` while its size and SHA-256 are counted, so
-an upload is never held in memory and an oversized one is cut off at the limit (413).
+an upload is never held in memory and an oversized one is cut off at the limit (413). A body that
+stops arriving before its end is given up after an idle time (400 ``RequestTimeout``).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from collections.abc import AsyncIterator
 from dataclasses import dataclass
 from pathlib import Path
 
+import anyio
 from python_multipart.multipart import MultipartParser, parse_options_header
 
 MAX_HEADER_BYTES = 16 * 1024
@@ -32,6 +34,30 @@ class UploadError(Exception):
     def __init__(self, status: int, message: str):
         self.status = status
         super().__init__(message)
+
+
+class BodyIdleTimeout(UploadError):
+    """No byte of the request body arrived for the idle time: the client stalled or went silent."""
+
+    def __init__(self, idle_s: float, received: int):
+        super().__init__(400, f"RequestTimeout: no data of the request body arrived for {idle_s:g} s "
+                              f"(after {received} bytes); the upload was abandoned, send it again")
+
+
+async def idle_limited(body: AsyncIterator[bytes], idle_s: float) -> AsyncIterator[bytes]:
+    """``body``, raising :class:`BodyIdleTimeout` when the next chunk takes longer than ``idle_s``."""
+    it = body.__aiter__()
+    received = 0
+    while True:
+        try:
+            with anyio.fail_after(idle_s):
+                chunk = await it.__anext__()
+        except StopAsyncIteration:
+            return
+        except TimeoutError:
+            raise BodyIdleTimeout(idle_s, received) from None
+        received += len(chunk)
+        yield chunk
 
 
 @dataclass
@@ -85,8 +111,8 @@ async def receive_multipart(body: AsyncIterator[bytes], content_type: str, incom
                             max_field_bytes: int) -> Received:
     """Parse a ``multipart/form-data`` body with fields ``file`` and ``options``.
 
-    Raises :class:`UploadError`: 415 not multipart, 413 file too large, 422 malformed or unknown
-    fields. On error the temporary file is removed.
+    Raises :class:`UploadError`: 415 not multipart, 413 file too large, 422 malformed, unknown or
+    duplicate fields, 400 (:class:`BodyIdleTimeout`) from an idle-limited ``body``. On error the temporary file is removed.
     """
     ctype, params = parse_options_header(content_type)
     if ctype != b"multipart/form-data" or b"boundary" not in params:
@@ -122,6 +148,8 @@ async def receive_multipart(body: AsyncIterator[bytes], content_type: str, incom
             state["file"] = open(got.tmp_path, "wb")
             state["hash"] = hashlib.sha256()
         elif name == "options":
+            if got.options is not None:
+                raise UploadError(422, "duplicate field 'options'; send one JSON object in a single 'options' field")
             state["buf"] = bytearray()
         else:
             raise UploadError(422, f"unknown form field {name!r}; expected 'file' and optionally 'options'")

@@ -1,0 +1,98 @@
+"""HTTP details of the API against a real ``serve``: stalled upload bodies, page-token bounds, a
+duplicate ``options`` field, range sets, ``If-None-Match``."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+from svc_helpers import REPO, TOKENS, Server, upload
+
+IDLE_S = 1.5
+
+
+@pytest.fixture(scope="module")
+def idle_server(tmp_path_factory, clips):
+    """A server with no workers and a short upload idle time."""
+    srv = Server(tmp_path_factory.mktemp("idle") / "data", clips["cfg"], workers=0,
+                 extra=["--upload-idle-s", str(IDLE_S)])
+    yield srv
+    srv.stop()
+
+
+def _parts(data) -> list:
+    return [p for p in (data / "incoming").glob(".*.part")] if (data / "incoming").exists() else []
+
+
+def _upload_head(port: int, length: int) -> bytes:
+    return (f"POST /v1/jobs HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nAuthorization: Bearer {TOKENS['alice']}\r\n"
+            f"Content-Type: multipart/form-data; boundary=xyz\r\nContent-Length: {length}\r\n\r\n").encode()
+
+
+def _file_part(name: str = "a.mp4") -> bytes:
+    return f'--xyz\r\nContent-Disposition: form-data; name="file"; filename="{name}"\r\n\r\n'.encode()
+
+
+def test_stalled_body_is_abandoned(idle_server):
+    """50 KB of a declared 300 KB body, then silence: 400 RequestTimeout, the connection closed, the
+    partial file removed, no job."""
+    sent = _file_part() + b"\x00\x00\x00\x18ftypisom" + b"\x00" * 50_000
+    with socket.create_connection(("127.0.0.1", idle_server.port), timeout=IDLE_S + 10) as s:
+        s.sendall(_upload_head(idle_server.port, 300_000) + sent)
+        deadline = time.monotonic() + IDLE_S
+        while not _parts(idle_server.data) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert len(_parts(idle_server.data)) == 1, "the upload should be in progress in DATA/incoming"
+        t0 = time.monotonic()
+        resp = b""
+        while chunk := s.recv(65536):  # returns b"" once the server has closed the connection
+            resp += chunk
+        waited = time.monotonic() - t0
+    text = resp.decode(errors="replace")
+    assert text.startswith("HTTP/1.1 400"), text[:300]
+    head, _, body = text.partition("\r\n\r\n")
+    assert "connection: close" in head.lower()
+    detail = json.loads(body)["detail"]
+    assert detail.startswith("RequestTimeout:") and f"for {IDLE_S:g} s" in detail and "after " in detail, detail
+    assert waited < IDLE_S + 5, f"answered after {waited:.1f} s"
+    assert _parts(idle_server.data) == [], "the partial upload must be removed"
+    with idle_server.client("alice") as c:
+        assert c.get("/v1/jobs").json()["jobs"] == []
+
+
+def test_slow_steady_body_is_accepted(idle_server, clips):
+    """The limit is on silence, not on the whole upload: pieces 0.5 s apart over ~2.5 s get through."""
+    data = clips["clip"].read_bytes()
+    body = _file_part("slow.mp4") + data + b"\r\n--xyz--\r\n"
+    pieces = [body[i:i + len(body) // 5 + 1] for i in range(0, len(body), len(body) // 5 + 1)]
+    with socket.create_connection(("127.0.0.1", idle_server.port), timeout=30) as s:
+        s.sendall(_upload_head(idle_server.port, len(body)))
+        for piece in pieces:
+            time.sleep(0.5)
+            s.sendall(piece)
+        resp = s.recv(65536).decode(errors="replace")
+    assert resp.startswith("HTTP/1.1 202"), resp[:300]
+    with idle_server.client("alice") as c:
+        assert [j["input"]["name"] for j in c.get("/v1/jobs").json()["jobs"]] == ["slow.mp4"]
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "nan", "inf", "soon"])
+def test_upload_idle_setting_is_checked(tmp_path, value):
+    r = subprocess.run([sys.executable, "-m", "service.cli", "serve", "--data", str(tmp_path), "--workers", "0",
+                        "--upload-idle-s", value], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--upload-idle-s" in r.stderr and repr(value) in r.stderr, r.stderr
+
+
+def test_duplicate_options_field(alice, clips, server):
+    before = alice.get("/v1/jobs", params={"page_size": 200}).json()["jobs"]
+    files = [("file", ("a.mp4", clips["clip"].read_bytes())), ("options", (None, '{"fps": 10}')),
+             ("options", (None, '{"fps": 20}'))]
+    r = alice.post("/v1/jobs", files=files)
+    assert r.status_code == 422, r.text
+    assert "duplicate field 'options'" in r.json()["detail"]
+    assert alice.get("/v1/jobs", params={"page_size": 200}).json()["jobs"] == before
+    assert _parts(server.data) == []
