@@ -1,4 +1,4 @@
-"""Response bodies of the API (pydantic models, so /docs shows them) and the page token."""
+"""Response bodies of the API (pydantic models, so /openapi.json describes them) and the page token."""
 
 from __future__ import annotations
 
@@ -74,6 +74,10 @@ def job_out(job: Job) -> JobOut:
         options=job.options, worker=worker, links=links)
 
 
+MAX_SEQ = 2**63 - 1
+"""Job sequence numbers are signed 64-bit in both stores; a cursor beyond that is not one of ours."""
+
+
 def encode_page_token(before_seq: int) -> str:
     return base64.urlsafe_b64encode(json.dumps({"v": 1, "before": before_seq}).encode()).decode().rstrip("=")
 
@@ -84,7 +88,8 @@ def decode_page_token(token: str) -> int:
         raw = base64.urlsafe_b64decode(token + "=" * (-len(token) % 4))
         data = json.loads(raw)
         before = data["before"]
-        if data.get("v") != 1 or not isinstance(before, int) or isinstance(before, bool) or before < 1:
+        if data.get("v") != 1 or not isinstance(before, int) or isinstance(before, bool) \
+                or not 1 <= before <= MAX_SEQ:
             raise ValueError
         return before
     except (binascii.Error, ValueError, KeyError, TypeError, UnicodeDecodeError, json.JSONDecodeError) as e:

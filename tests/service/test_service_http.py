@@ -3,6 +3,7 @@ duplicate ``options`` field, range sets, ``If-None-Match``."""
 
 from __future__ import annotations
 
+import base64
 import json
 import socket
 import subprocess
@@ -85,6 +86,23 @@ def test_upload_idle_setting_is_checked(tmp_path, value):
     r = subprocess.run([sys.executable, "-m", "service.cli", "serve", "--data", str(tmp_path), "--workers", "0",
                         "--upload-idle-s", value], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "--upload-idle-s" in r.stderr and repr(value) in r.stderr, r.stderr
+
+
+def _token(before) -> str:
+    return base64.urlsafe_b64encode(json.dumps({"v": 1, "before": before}).encode()).decode().rstrip("=")
+
+
+@pytest.mark.parametrize("before", [2**63, 2**64 + 5, 10**40, -1, 0, 1.5, "7", None, [3]],
+                         ids=["2^63", "2^64", "1e40", "negative", "zero", "float", "string", "null", "list"])
+def test_page_token_out_of_range(alice, before):
+    r = alice.get("/v1/jobs", params={"page_token": _token(before)})
+    assert r.status_code == 400, r.text
+    assert "invalid page_token" in r.json()["detail"]
+
+
+def test_page_token_at_the_limit(alice):
+    r = alice.get("/v1/jobs", params={"page_token": _token(2**63 - 1), "page_size": 1})
+    assert r.status_code == 200, r.text
 
 
 def test_duplicate_options_field(alice, clips, server):
