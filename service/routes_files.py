@@ -5,12 +5,13 @@ from __future__ import annotations
 import re
 
 from fastapi import APIRouter, Depends, HTTPException, Path, Request
-from fastapi.responses import FileResponse
+from fastapi.responses import FileResponse, Response
 
 from workers.jobs import SUCCEEDED, Job
 from workers.layout import read_manifest
 
 from .deps import current_owner, job_paths, owned_job
+from .filesend import send_file
 
 router = APIRouter(prefix="/v1", tags=["results"])
 
@@ -29,31 +30,33 @@ def _succeeded(request: Request, job_id: str, owner: str) -> Job:
 
 @router.head("/jobs/{job_id}/archive", include_in_schema=False)
 @router.get("/jobs/{job_id}/archive", response_class=FileResponse,
-                  summary="all triplets as one tar (WebDataset shard); supports Range",
+                  summary="all triplets as one tar (WebDataset shard); supports Range and If-None-Match",
                   responses={200: {"content": {"application/x-tar": {}}}, 206: {"description": "partial content"},
-                             409: {"description": "not succeeded yet"}, 416: {"description": "range past the end"}})
-def archive(request: Request, job_id: str, owner: str = Depends(current_owner)) -> FileResponse:
+                             304: {"description": "If-None-Match matches the ETag"},
+                             409: {"description": "not succeeded yet"},
+                             416: {"description": "no requested range starts before the end"}})
+def archive(request: Request, job_id: str, owner: str = Depends(current_owner)) -> Response:
     job = _succeeded(request, job_id, owner)
     path = job_paths(request, job_id).archive
     if not path.is_file():
         raise HTTPException(410, "the job's archive is missing from storage")
     # Built once before publication and never rewritten, so ranges of it are always consistent.
-    return FileResponse(path, media_type="application/x-tar", filename=f"{job.video_id}.tar")
+    return send_file(request, path, "application/x-tar", filename=f"{job.video_id}.tar")
 
 
 @router.get("/jobs/{job_id}/manifest", summary="the job's manifest.json", response_class=FileResponse)
-def manifest(request: Request, job_id: str, owner: str = Depends(current_owner)) -> FileResponse:
+def manifest(request: Request, job_id: str, owner: str = Depends(current_owner)) -> Response:
     job = _succeeded(request, job_id, owner)
     path = job_paths(request, job_id).video_dir(job.video_id) / "manifest.json"
     if not path.is_file():
         raise HTTPException(410, "the job's manifest is missing from storage")
-    return FileResponse(path, media_type="application/json")
+    return send_file(request, path, "application/json")
 
 
 @router.get("/jobs/{job_id}/chunks/{k}/{file}", response_class=FileResponse,
             summary="one file of chunk k: rgb.jpg, depth.png, trace.npy, valid.npy, raw.npz or json")
 def chunk_file(request: Request, job_id: str, k: int = Path(ge=0, le=10_000_000), file: str = Path(max_length=64),
-               owner: str = Depends(current_owner)) -> FileResponse:
+               owner: str = Depends(current_owner)) -> Response:
     if not _FILE_RE.match(file):
         raise HTTPException(400, f"invalid chunk file name {file!r}: expected e.g. rgb.jpg, trace.npy or json")
     job = _succeeded(request, job_id, owner)
@@ -69,4 +72,4 @@ def chunk_file(request: Request, job_id: str, k: int = Path(ge=0, le=10_000_000)
     if not path.is_file() or path.resolve().parent != folder.resolve():
         have = sorted(p.name[len(key) + 1:] for p in folder.glob(f"{key}.*"))
         raise HTTPException(404, f"chunk {k} has no file {file!r}; it has: {', '.join(have)}")
-    return FileResponse(path, media_type=_MEDIA.get(path.suffix, "application/octet-stream"))
+    return send_file(request, path, _MEDIA.get(path.suffix, "application/octet-stream"))

@@ -10,6 +10,7 @@ import subprocess
 import sys
 import time
 
+import httpx
 import pytest
 from svc_helpers import REPO, TOKENS, Server, upload
 
@@ -114,3 +115,65 @@ def test_duplicate_options_field(alice, clips, server):
     assert "duplicate field 'options'" in r.json()["detail"]
     assert alice.get("/v1/jobs", params={"page_size": 200}).json()["jobs"] == before
     assert _parts(server.data) == []
+
+
+def _archive(alice, done_job) -> tuple[str, bytes]:
+    url = f"/v1/jobs/{done_job['id']}/archive"
+    return url, alice.get(url).content
+
+
+def test_range_set_with_a_part_past_the_end(alice, done_job):
+    url, full = _archive(alice, done_job)
+    size = len(full)
+    r = alice.get(url, headers={"Range": f"bytes=0-9,{size}-{size + 10}"})
+    assert r.status_code == 206, r.text
+    assert r.headers["content-range"] == f"bytes 0-9/{size}" and r.content == full[:10]
+    assert r.headers["etag"]
+    r = alice.get(url, headers={"Range": f"bytes=-0, {size + 5}-, 100-199"})
+    assert r.status_code == 206 and r.headers["content-range"] == f"bytes 100-199/{size}" and r.content == full[100:200]
+    r = alice.get(url, headers={"Range": f"bytes={size}-,{size + 1}-{size + 9},-0"})
+    assert r.status_code == 416 and r.headers["content-range"] == f"bytes */{size}"
+
+
+def test_range_set_of_two_parts_is_multipart(alice, done_job):
+    url, full = _archive(alice, done_job)
+    r = alice.get(url, headers={"Range": f"bytes=0-9,{len(full)}-,20-29"})
+    assert r.status_code == 206
+    ctype = r.headers["content-type"]
+    assert ctype.startswith("multipart/byteranges; boundary=")
+    boundary = ctype.split("boundary=", 1)[1].encode()
+    parts = [p for p in r.content.split(b"--" + boundary) if p.strip() not in (b"", b"--")]
+    assert len(parts) == 2
+    for part, (a, b) in zip(parts, [(0, 9), (20, 29)]):
+        head, _, data = part.partition(b"\r\n\r\n")
+        assert f"Content-Range: bytes {a}-{b}/{len(full)}".encode() in head
+        assert data.removesuffix(b"\r\n") == full[a:b + 1]
+
+
+def test_if_none_match(alice, done_job):
+    base = f"/v1/jobs/{done_job['id']}"
+    for path in ("/archive", "/manifest", "/chunks/0/json", "/chunks/1/trace.npy"):
+        first = alice.get(base + path)
+        assert first.status_code == 200, path
+        etag = first.headers["etag"]
+        for inm in (etag, "*", f"W/{etag}", f'"nope", {etag}'):
+            r = alice.get(base + path, headers={"If-None-Match": inm})
+            assert r.status_code == 304 and r.content == b"" and r.headers["etag"] == etag, (path, inm, r.status_code)
+        r = alice.get(base + path, headers={"If-None-Match": '"nope"'})
+        assert r.status_code == 200 and r.content == first.content
+    etag = alice.head(base + "/archive").headers["etag"]
+    r = alice.head(base + "/archive", headers={"If-None-Match": etag})
+    assert r.status_code == 304 and r.headers["etag"] == etag
+    r = alice.get(base + "/archive", headers={"If-None-Match": etag, "Range": "bytes=0-9"})
+    assert r.status_code == 304  # If-None-Match is evaluated before Range (RFC 9110 section 13.2.2)
+    r = alice.get(base + "/archive", headers={"Range": "bytes=0-9"})
+    assert r.status_code == 206 and r.headers["etag"] == etag
+
+
+def test_results_not_ready_are_not_304(alice, clips, server):
+    """If-None-Match never hides a missing result."""
+    job = upload(alice, clips["long"]).json()
+    r = alice.get(f"/v1/jobs/{job['id']}/archive", headers={"If-None-Match": "*"})
+    assert r.status_code == 409
+    assert alice.delete(f"/v1/jobs/{job['id']}").status_code == 204
+    assert httpx.get(server.url + "/healthz").status_code == 200

@@ -1,0 +1,80 @@
+"""Sending a result file: ``ETag``, ``If-None-Match`` (304) and byte ranges as RFC 9110 has them.
+
+Starlette's :class:`FileResponse` does single and multiple ranges (``multipart/byteranges``,
+overlapping ranges merged) but answers 416 as soon as one range of a set starts past the end, and it
+ignores ``If-None-Match``. :func:`send_file` adds both: ranges that cannot be satisfied are dropped
+from the set (416 only when none is left), and a request whose ``If-None-Match`` matches the file's
+current ``ETag`` (or is ``*``) gets 304 with no body.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+
+from fastapi import Request
+from fastapi.responses import FileResponse, Response
+from starlette.datastructures import Headers
+from starlette.types import Receive, Scope, Send
+
+# One range-spec: "first-[last]" or the suffix form "-length" (RFC 9110 section 14.1.1).
+_SPEC_RE = re.compile(r"^\s*(?:(\d+)\s*-\s*(\d*)|-\s*(\d+))\s*$")
+# Headers a 304 repeats from the 200 it stands for (RFC 9110 section 15.4.5).
+_NOT_MODIFIED_KEEP = ("etag", "last-modified", "cache-control", "content-location", "vary", "accept-ranges")
+
+
+def _unsatisfiable(spec: str, size: int) -> bool:
+    """Whether a well-formed range-spec selects no byte of a ``size``-byte file (malformed ones are
+    left for Starlette to judge)."""
+    m = _SPEC_RE.match(spec)
+    if m is None:
+        return False
+    if m.group(3) is not None:
+        return int(m.group(3)) == 0 or size == 0
+    return int(m.group(1)) >= size
+
+
+def satisfiable_ranges(header: str, size: int) -> str:
+    """``header`` without the ranges of its set that lie past the end, unless that leaves none (then
+    the header is returned as it is, and answered 416)."""
+    unit, sep, specs = header.partition("=")
+    if not sep or unit.strip().lower() != "bytes" or "," not in specs:
+        return header
+    parts = specs.split(",")
+    keep = [p for p in parts if p.strip() and not _unsatisfiable(p, size)]
+    if not keep or len(keep) == len(parts):
+        return header
+    return "bytes=" + ",".join(p.strip() for p in keep)
+
+
+def etag_matches(if_none_match: str, etag: str) -> bool:
+    """RFC 9110 section 13.1.2: ``*``, or any listed tag equal to ``etag`` by weak comparison."""
+    if if_none_match.strip() == "*":
+        return True
+    bare = etag.removeprefix("W/")
+    return any(t.strip().removeprefix("W/") == bare for t in if_none_match.split(","))
+
+
+class _RangeFileResponse(FileResponse):
+    """A FileResponse that ignores the unsatisfiable ranges of a range set."""
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        header = Headers(scope=scope).get("range")
+        if header is not None and self.stat_result is not None:
+            fixed = satisfiable_ranges(header, self.stat_result.st_size)
+            if fixed != header:
+                raw = [(k, v) for k, v in scope["headers"] if k.lower() != b"range"]
+                scope = dict(scope, headers=[*raw, (b"range", fixed.encode("latin-1"))])
+        await super().__call__(scope, receive, send)
+
+
+def send_file(request: Request, path: Path, media_type: str, filename: str | None = None) -> Response:
+    """``path`` as a response to ``request``: 200, 206 for ranges, 304 for a matching ``If-None-Match``."""
+    st = os.stat(path)
+    response = _RangeFileResponse(path, media_type=media_type, filename=filename, stat_result=st)
+    inm = request.headers.get("if-none-match")
+    if inm is not None and request.method in ("GET", "HEAD") and etag_matches(inm, response.headers["etag"]):
+        kept = {k: v for k, v in response.headers.items() if k in _NOT_MODIFIED_KEEP}
+        return Response(status_code=304, headers=kept)
+    return response
