@@ -6,7 +6,7 @@ Routes (all JSON unless noted; errors are ``{"detail": ...}``):
 - ``GET /v1/jobs`` (``status``, ``page_size``, ``page_token``), ``GET /v1/jobs/{id}``, ``.../events``
 - ``GET /v1/jobs/{id}/archive`` (tar, Range), ``.../manifest``, ``.../chunks/{k}/{file}``
 - ``DELETE /v1/jobs/{id}``, ``POST /v1/jobs/{id}:cancel``, ``POST /v1/jobs/{id}:retry``
-- ``GET /healthz``, ``GET /metrics`` (open; see :mod:`service.metrics`)
+- ``GET /healthz``, ``GET /metrics`` (open; see :mod:`service.metrics`), ``GET /openapi.json`` (open)
 """
 
 from __future__ import annotations
@@ -86,7 +86,10 @@ def create_app(settings: ServiceSettings, store: JobStore | None = None) -> Fast
         t.join(timeout=5)
         store.close()
 
-    app = FastAPI(title="TraceForge", version="1", description=DESCRIPTION, lifespan=lifespan)
+    # No /docs or /redoc: FastAPI's pages load Swagger UI / ReDoc from a public CDN, and the service
+    # loads nothing from elsewhere (like its web page). /openapi.json stays for any local viewer.
+    app = FastAPI(title="TraceForge", version="1", description=DESCRIPTION, lifespan=lifespan, docs_url=None,
+                  redoc_url=None)
     app.state.settings = settings
     app.state.store = store
     app.state.auth = authenticator

@@ -173,5 +173,7 @@ def test_health_metrics_openapi(server, alice):
     spec = httpx.get(server.url + "/openapi.json").json()
     assert "/v1/jobs" in spec["paths"] and "/v1/jobs/{job_id}/archive" in spec["paths"]
     assert "multipart/form-data" in spec["paths"]["/v1/jobs"]["post"]["requestBody"]["content"]
-    assert httpx.get(server.url + "/docs").status_code == 200
+    # No Swagger UI / ReDoc pages: FastAPI's load their JS and CSS from a public CDN.
+    assert httpx.get(server.url + "/docs").status_code == 404
+    assert httpx.get(server.url + "/redoc").status_code == 404
     assert json.loads(json.dumps(spec))  # serialisable
