@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import shutil
 from typing import Any, Callable
 
@@ -13,6 +14,10 @@ from workers.jobs import Job, JobStore
 from workers.layout import JobPaths
 
 from .settings import ServiceSettings
+
+# Every job id the service makes is a uuid4 in hex; anything else cannot name a job, and is not sent to the
+# store (PostgreSQL refuses text with NUL bytes, which would be a 500).
+_JOB_ID_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
 
 _bearer = HTTPBearer(auto_error=False, description="an API token from `traceforge token create` or "
                                                     "TRACEFORGE_API_TOKENS")
@@ -40,7 +45,7 @@ def settings_of(request: Request) -> ServiceSettings:
 def owned_job(request: Request, job_id: str, owner: str) -> Job:
     """The job if it exists and belongs to ``owner``; otherwise 404 (the same answer either way,
     so one owner cannot probe for another's job ids)."""
-    job = store_of(request).get_job(job_id)
+    job = store_of(request).get_job(job_id) if _JOB_ID_RE.fullmatch(job_id) else None
     if job is None or job.owner != owner:
         raise HTTPException(404, f"no job {job_id!r}")
     return job

@@ -27,7 +27,7 @@ router = APIRouter(prefix="/v1", tags=["jobs"])
 
 MULTIPART_OVERHEAD = 1 << 20  # headers and boundaries beyond the file and options parts
 DRAIN_MAX = 64 << 20  # after rejecting mid-upload, read at most this much more so the client sees the answer
-_IDEM_RE = re.compile(r"^[\x21-\x7e]{1,255}$")
+_IDEM_RE = re.compile(r"[\x21-\x7e]{1,255}")
 
 _UPLOAD_BODY = {"requestBody": {"required": True, "content": {"multipart/form-data": {"schema": {
     "type": "object", "required": ["file"], "properties": {
@@ -55,7 +55,7 @@ async def create_job(request: Request, owner: str = Depends(current_owner),
                      idempotency_key: str | None = Header(None, description="same key + same body -> same job")
                      ) -> Response:
     s = settings_of(request)
-    if idempotency_key is not None and not _IDEM_RE.match(idempotency_key):
+    if idempotency_key is not None and not _IDEM_RE.fullmatch(idempotency_key):
         raise HTTPException(422, "Idempotency-Key must be 1-255 printable ASCII characters")
     limit = s.max_upload_bytes + s.max_options_bytes + MULTIPART_OVERHEAD
     declared = request.headers.get("content-length")

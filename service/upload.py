@@ -21,6 +21,7 @@ import anyio
 from python_multipart.multipart import MultipartParser, parse_options_header
 
 MAX_HEADER_BYTES = 16 * 1024
+MAX_BOUNDARY_BYTES = 256  # python_multipart's limit (RFC 2046 asks for at most 70)
 SNIFF_BYTES = 64
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 EBML_MAGIC = b"\x1a\x45\xdf\xa3"
@@ -117,6 +118,9 @@ async def receive_multipart(body: AsyncIterator[bytes], content_type: str, incom
     ctype, params = parse_options_header(content_type)
     if ctype != b"multipart/form-data" or b"boundary" not in params:
         raise UploadError(415, "POST /v1/jobs takes multipart/form-data with a 'file' field (and optional 'options')")
+    if not 1 <= len(params[b"boundary"]) <= MAX_BOUNDARY_BYTES:
+        raise UploadError(415, f"the multipart/form-data boundary must be 1 to {MAX_BOUNDARY_BYTES} characters, "
+                               f"not {len(params[b'boundary'])}")
     got = Received()
     state: dict = {"name": None, "filename": None, "hdr_field": b"", "hdr_value": b"", "headers": {},
                    "buf": None, "file": None, "hash": None, "error": None}
@@ -181,8 +185,8 @@ async def receive_multipart(body: AsyncIterator[bytes], content_type: str, incom
                  "on_header_value": on_header_value, "on_header_end": on_header_end,
                  "on_headers_finished": on_headers_finished, "on_part_data": on_part_data,
                  "on_part_end": on_part_end}
-    parser = MultipartParser(params[b"boundary"], callbacks, max_header_size=MAX_HEADER_BYTES)  # type: ignore[arg-type]
     try:
+        parser = MultipartParser(params[b"boundary"], callbacks, max_header_size=MAX_HEADER_BYTES)  # type: ignore[arg-type]
         async for chunk in body:
             parser.write(chunk)
         parser.finalize()

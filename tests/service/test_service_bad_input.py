@@ -87,6 +87,13 @@ def test_missing_and_unknown_fields(alice, clips):
     assert r.status_code == 422 and "more than one" in r.text
 
 
+@pytest.mark.parametrize("boundary,length", [("", 0), ('""', 0), ("b" * 300, 300)], ids=["empty", "quoted-empty", "long"])
+def test_bad_multipart_boundary(alice, boundary, length):
+    r = alice.post("/v1/jobs", content=b"--x\r\n", headers={"Content-Type": f"multipart/form-data; boundary={boundary}"})
+    assert r.status_code == 415, r.text
+    assert r.json()["detail"] == f"the multipart/form-data boundary must be 1 to 256 characters, not {length}"
+
+
 def test_cut_off_multipart_body(alice):
     body = b"--xyz\r\nContent-Disposition: form-data; name=\"file\"; filename=\"a.mp4\"\r\n\r\n\x00\x00\x00\x18ftyp"
     r = alice.post("/v1/jobs", content=body, headers={"Content-Type": "multipart/form-data; boundary=xyz"})
@@ -175,6 +182,16 @@ def test_range_past_the_end(alice, done_job):
 def test_bad_chunk_file(alice, done_job, file, status):
     r = alice.get(f"/v1/jobs/{done_job['id']}/chunks/0/{file}")
     assert r.status_code == status, r.text
+
+
+@pytest.mark.parametrize("job_id", ["%00", "a%00b", "x" * 65, "abc%0A", "%ED%A0%80"], ids=["nul", "inner-nul", "long",
+                                                                                         "newline", "surrogate"])
+def test_impossible_job_ids(alice, job_id):
+    """Ids no job can have get the same 404 as unknown ones (on PostgreSQL a NUL used to be a 500)."""
+    for r in (alice.get(f"/v1/jobs/{job_id}"), alice.get(f"/v1/jobs/{job_id}/events"),
+              alice.get(f"/v1/jobs/{job_id}/chunks/0/json"), alice.post(f"/v1/jobs/{job_id}:retry"),
+              alice.delete(f"/v1/jobs/{job_id}")):
+        assert r.status_code == 404 and "no job" in r.text, (r.request.url, r.text)
 
 
 def test_bad_chunk_index(alice, done_job):
