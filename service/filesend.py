@@ -19,7 +19,7 @@ from starlette.datastructures import Headers
 from starlette.types import Receive, Scope, Send
 
 # One range-spec: "first-[last]" or the suffix form "-length" (RFC 9110 section 14.1.1).
-_SPEC_RE = re.compile(r"^\s*(?:(\d+)\s*-\s*(\d*)|-\s*(\d+))\s*$")
+_SPEC_RE = re.compile(r"^\s*(?:(\d+)\s*-\s*(\d*)|-\s*(\d+))\s*$", re.ASCII)
 # Headers a 304 repeats from the 200 it stands for (RFC 9110 section 15.4.5).
 _NOT_MODIFIED_KEEP = ("etag", "last-modified", "cache-control", "content-location", "vary", "accept-ranges")
 
@@ -31,8 +31,14 @@ def _unsatisfiable(spec: str, size: int) -> bool:
     if m is None:
         return False
     if m.group(3) is not None:
-        return int(m.group(3)) == 0 or size == 0
-    return int(m.group(1)) >= size
+        return m.group(3).strip("0") == "" or size == 0
+    return _at_least(m.group(1), size)
+
+
+def _at_least(digits: str, size: int) -> bool:
+    """``int(digits) >= size`` without converting thousands of digits (which Python refuses)."""
+    digits = digits.lstrip("0") or "0"
+    return len(digits) > len(str(size)) or int(digits) >= size
 
 
 def satisfiable_ranges(header: str, size: int) -> str:

@@ -16,9 +16,20 @@ from .filesend import send_file
 router = APIRouter(prefix="/v1", tags=["results"])
 
 # A chunk file is "<field>.<ext>" (rgb.jpg, trace.npy, raw.npz) or "json": no slashes, no "..".
-_FILE_RE = re.compile(r"^[A-Za-z0-9_]+(\.[A-Za-z0-9_]+)*$")
+_FILE_RE = re.compile(r"[A-Za-z0-9_]+(\.[A-Za-z0-9_]+)*")
 _MEDIA = {".jpg": "image/jpeg", ".png": "image/png", ".json": "application/json", ".npy": "application/octet-stream",
           ".npz": "application/octet-stream"}
+
+
+def _header(name: str, description: str) -> dict:
+    return {"name": name, "in": "header", "required": False, "schema": {"type": "string"}, "description": description}
+
+
+# Read by send_file from the request; listed so that the OpenAPI document (and the fuzz test) knows them.
+_FILE_HEADERS = {"parameters": [
+    _header("Range", "bytes=a-b, bytes=a-, bytes=-n or a set of them (206; unsatisfiable ranges of a set are ignored)"),
+    _header("If-Range", "an ETag or Last-Modified date: the Range applies only if the file still matches"),
+    _header("If-None-Match", "ETags (or *): 304 when one matches the file's current ETag")]}
 
 
 def _succeeded(request: Request, job_id: str, owner: str) -> Job:
@@ -29,7 +40,7 @@ def _succeeded(request: Request, job_id: str, owner: str) -> Job:
 
 
 @router.head("/jobs/{job_id}/archive", include_in_schema=False)
-@router.get("/jobs/{job_id}/archive", response_class=FileResponse,
+@router.get("/jobs/{job_id}/archive", response_class=FileResponse, openapi_extra=_FILE_HEADERS,
                   summary="all triplets as one tar (WebDataset shard); supports Range and If-None-Match",
                   responses={200: {"content": {"application/x-tar": {}}}, 206: {"description": "partial content"},
                              304: {"description": "If-None-Match matches the ETag"},
@@ -44,7 +55,8 @@ def archive(request: Request, job_id: str, owner: str = Depends(current_owner)) 
     return send_file(request, path, "application/x-tar", filename=f"{job.video_id}.tar")
 
 
-@router.get("/jobs/{job_id}/manifest", summary="the job's manifest.json", response_class=FileResponse)
+@router.get("/jobs/{job_id}/manifest", summary="the job's manifest.json", response_class=FileResponse,
+            openapi_extra=_FILE_HEADERS)
 def manifest(request: Request, job_id: str, owner: str = Depends(current_owner)) -> Response:
     job = _succeeded(request, job_id, owner)
     path = job_paths(request, job_id).video_dir(job.video_id) / "manifest.json"
@@ -53,11 +65,11 @@ def manifest(request: Request, job_id: str, owner: str = Depends(current_owner))
     return send_file(request, path, "application/json")
 
 
-@router.get("/jobs/{job_id}/chunks/{k}/{file}", response_class=FileResponse,
+@router.get("/jobs/{job_id}/chunks/{k}/{file}", response_class=FileResponse, openapi_extra=_FILE_HEADERS,
             summary="one file of chunk k: rgb.jpg, depth.png, trace.npy, valid.npy, raw.npz or json")
 def chunk_file(request: Request, job_id: str, k: int = Path(ge=0, le=10_000_000), file: str = Path(max_length=64),
                owner: str = Depends(current_owner)) -> Response:
-    if not _FILE_RE.match(file):
+    if not _FILE_RE.fullmatch(file):
         raise HTTPException(400, f"invalid chunk file name {file!r}: expected e.g. rgb.jpg, trace.npy or json")
     job = _succeeded(request, job_id, owner)
     paths = job_paths(request, job_id)

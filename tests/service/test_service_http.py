@@ -135,6 +135,15 @@ def test_range_set_with_a_part_past_the_end(alice, done_job):
     assert r.status_code == 416 and r.headers["content-range"] == f"bytes */{size}"
 
 
+def test_range_set_with_a_huge_start(alice, done_job):
+    """A first-pos of thousands of digits is past the end like any other (Python refuses to convert it)."""
+    url, full = _archive(alice, done_job)
+    r = alice.get(url, headers={"Range": f"bytes=0-9,{'9' * 5000}-"})
+    assert r.status_code == 206 and r.headers["content-range"] == f"bytes 0-9/{len(full)}" and r.content == full[:10]
+    r = alice.get(url, headers={"Range": f"bytes={'9' * 5000}-,{'0' * 3000}{len(full)}-"})
+    assert r.status_code == 416
+
+
 def test_range_set_of_two_parts_is_multipart(alice, done_job):
     url, full = _archive(alice, done_job)
     r = alice.get(url, headers={"Range": f"bytes=0-9,{len(full)}-,20-29"})
