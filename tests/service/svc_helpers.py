@@ -18,6 +18,7 @@ import httpx
 REPO = Path(__file__).resolve().parents[2]
 TOKENS = {"alice": "alice-token-0123456789", "bob": "bob-token-9876543210"}
 MAX_UPLOAD_MB = 4
+PG_URL = os.environ.get("TRACEFORGE_TEST_PG", "postgresql://postgres@127.0.0.1:5432/test")
 TERMINAL = ("succeeded", "failed", "canceled")
 
 
@@ -30,6 +31,25 @@ def _die_with_parent() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
     except (OSError, AttributeError):
         pass
+
+
+def pg_reason() -> str | None:
+    """Why the PostgreSQL tests cannot run (None when ``PG_URL`` is reachable)."""
+    try:
+        import psycopg
+
+        psycopg.connect(PG_URL, connect_timeout=3).close()
+        return None
+    except Exception as e:  # noqa: BLE001
+        return f"PostgreSQL not reachable at {PG_URL} ({type(e).__name__})"
+
+
+def pg_schema_url() -> str:
+    """``PG_URL`` with a fresh schema of its own (drop it with the store's ``drop_schema``)."""
+    import uuid
+
+    schema = f"tf_test_{os.getpid()}_{uuid.uuid4().hex[:8]}"
+    return f"{PG_URL}{'&' if '?' in PG_URL else '?'}schema={schema}"
 
 
 def free_port() -> int:

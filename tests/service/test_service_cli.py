@@ -8,13 +8,11 @@ import shutil
 import signal
 import subprocess
 import sys
-import uuid
 
 import httpx
 import pytest
-from svc_helpers import REPO, Server, check_archive, upload, wait_job
+from svc_helpers import REPO, Server, check_archive, pg_reason, pg_schema_url, upload, wait_job
 
-PG_URL = os.environ.get("TRACEFORGE_TEST_PG", "postgresql://postgres@127.0.0.1:5432/test")
 ENV = dict(os.environ, PYTHONPATH=str(REPO), GLOG_minloglevel="2")
 
 
@@ -78,24 +76,13 @@ def test_submit_no_wait_then_worker_until_idle(tmp_path, clips):
     store.close()
 
 
-def _pg_reason() -> str | None:
-    try:
-        import psycopg
-
-        psycopg.connect(PG_URL, connect_timeout=3).close()
-        return None
-    except Exception as e:  # noqa: BLE001
-        return f"PostgreSQL not reachable at {PG_URL} ({type(e).__name__})"
-
-
 def test_postgres_api_and_remote_workers(tmp_path, clips):
     """``serve --workers 0`` plus two stand-alone workers (standing in for other machines), all on one
     PostgreSQL schema and one shared data folder."""
-    why = _pg_reason()
+    why = pg_reason()
     if why:
         pytest.skip(why)
-    schema = f"tf_test_{os.getpid()}_{uuid.uuid4().hex[:8]}"
-    url = f"{PG_URL}{'&' if '?' in PG_URL else '?'}schema={schema}"
+    url = pg_schema_url()
     data = tmp_path / "shared"
     srv = Server(data, clips["cfg"], workers=0, extra=["--db", url])
     env = dict(ENV, TRACEFORGE_DB=url)  # the URL may also come from the environment

@@ -1,0 +1,123 @@
+"""Fuzz every route of the OpenAPI document with schemathesis against a real ``serve`` on loopback:
+no request may get a 5xx.
+
+Bounded: a fixed number of examples per route and generation mode (derandomized, no shrinking, no
+example database), a per-request timeout and a time budget after which nothing more is sent. The
+session refuses to send anywhere but the test server's loopback address and port.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from urllib.parse import urlsplit
+
+import httpx
+import pytest
+import requests
+import schemathesis
+from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis.errors import Unsatisfiable
+from schemathesis.generation import GenerationMode
+from svc_helpers import TOKENS, Server, pg_reason, pg_schema_url, upload, wait_job
+
+EXAMPLES = {GenerationMode.POSITIVE: 20, GenerationMode.NEGATIVE: 20}
+EXAMPLES_WITH_JOB = 20  # more per route, with the id of a real succeeded job in the path
+BUDGET_S = 150.0
+REQUEST_TIMEOUT_S = 10.0
+# Changing a real job would end the runs that use its id; those routes get random ids only.
+MUTATING = {"DELETE", "POST"}
+
+
+class LoopbackSession(requests.Session):
+    """A requests session that refuses every target but one loopback host and port (redirects too)."""
+
+    def __init__(self, port: int):
+        super().__init__()
+        self.trust_env = False  # no proxies from the environment
+        self.port = port
+
+    def send(self, request, **kw):  # type: ignore[override]
+        u = urlsplit(request.url)
+        if u.scheme != "http" or u.hostname != "127.0.0.1" or u.port != self.port:
+            raise AssertionError(f"the fuzz test may only call the test server, not {request.url}")
+        return super().send(request, **kw)
+
+
+@pytest.fixture(scope="module", params=["sqlite", "postgres"])
+def fuzz_server(request, tmp_path_factory, clips):
+    """A server with one worker, on SQLite or on a fresh PostgreSQL schema (skipped if unreachable)."""
+    extra, url = [], None
+    if request.param == "postgres":
+        why = pg_reason()
+        if why:
+            pytest.skip(why)
+        url = pg_schema_url()
+        extra = ["--db", url]
+    data = tmp_path_factory.mktemp(f"fuzz-{request.param}") / "data"
+    srv = Server(data, clips["cfg"], workers=1, extra=extra)
+    yield srv
+    srv.stop()
+    if url is not None:
+        from workers.jobs import open_store
+
+        open_store(data, url, init=False).drop_schema()  # type: ignore[attr-defined]
+
+
+@pytest.mark.timeout(BUDGET_S + 120)
+def test_no_route_gives_a_server_error(fuzz_server, clips):
+    with fuzz_server.client("alice") as c:
+        job = wait_job(c, upload(c, clips["clip"]).json()["id"])
+    assert job["status"] == "succeeded", job
+    with fuzz_server.client("alice", limits=httpx.Limits(max_keepalive_connections=0)) as c:
+        # Ids no job can have (NUL, too long, a newline) are 404 on either store, never a database error.
+        for bad in ("%00", "a%00b", "x" * 65, "abc%0A"):
+            for r in (c.get(f"/v1/jobs/{bad}"), c.get(f"/v1/jobs/{bad}/archive"), c.post(f"/v1/jobs/{bad}:cancel"),
+                      c.delete(f"/v1/jobs/{bad}")):
+                assert r.status_code == 404 and "no job" in r.text, (bad, r.status_code, r.text)
+    schema = schemathesis.openapi.from_url(fuzz_server.url + "/openapi.json", timeout=10)
+    auth = {"Authorization": f"Bearer {TOKENS['alice']}"}
+    session = LoopbackSession(fuzz_server.port)
+    t0 = time.monotonic()
+    stats: Counter = Counter()
+    statuses: Counter = Counter()
+    errors: list[str] = []
+    operations = [r.ok() for r in schema.get_all_operations()]
+    assert len(operations) >= 12, [op.label for op in operations]
+
+    def run(op, strategy, n: int) -> None:
+        @settings(max_examples=n, deadline=None, database=None, derandomize=True,
+                  phases=[Phase.explicit, Phase.generate], suppress_health_check=list(HealthCheck))
+        @given(case=strategy)
+        def check(case) -> None:
+            if time.monotonic() - t0 > BUDGET_S:
+                stats["skipped (over budget)"] += 1
+                return
+            r = case.call(base_url=fuzz_server.url, session=session, headers=auth, timeout=REQUEST_TIMEOUT_S,
+                          allow_redirects=False)
+            stats["examples"] += 1
+            statuses[r.status_code] += 1
+            if r.status_code >= 500:
+                errors.append(f"{r.status_code} {op.label}: {case.as_curl_command(headers=auth)}\n  -> {r.text[:300]}")
+
+        try:
+            check()
+        except Unsatisfiable:  # e.g. no negative case exists for a route without parameters
+            stats["operation/mode pairs with no case"] += 1
+
+    routes = set()
+    for op in operations:
+        routes.add(op.label)
+        for mode, n in EXAMPLES.items():
+            run(op, op.as_strategy(generation_mode=mode), n)
+        if "{job_id}" in op.path and op.method.upper() not in MUTATING:
+            run(op, op.as_strategy(path_parameters={"job_id": job["id"]}), EXAMPLES_WITH_JOB)
+    took = time.monotonic() - t0
+    summary = (f"schemathesis: {stats['examples']} requests over {len(routes)} operations in {took:.1f} s, "
+               f"{len(errors)} server errors, {stats['skipped (over budget)']} skipped over budget, "
+               f"{stats['operation/mode pairs with no case']} operation/mode pairs with no case; "
+               f"statuses {dict(sorted(statuses.items()))}")
+    print(summary)
+    assert not errors, summary + "\n" + "\n".join(errors[:20])
+    assert stats["examples"] >= 200, summary
+    assert fuzz_server.proc.poll() is None, "serve died"
