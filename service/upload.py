@@ -2,7 +2,8 @@
 
 The body is parsed incrementally (``python_multipart``) as it arrives; the ``file`` part goes
 straight into a temporary file under ``DATA/incoming/`` while its size and SHA-256 are counted, so
-an upload is never held in memory and an oversized one is cut off at the limit (413).
+an upload is never held in memory and an oversized one is cut off at the limit (413). A body that
+stops arriving before its end is given up after an idle time (400 ``RequestTimeout``).
 """
 
 from __future__ import annotations
@@ -16,9 +17,11 @@ from collections.abc import AsyncIterator
 from dataclasses import dataclass
 from pathlib import Path
 
+import anyio
 from python_multipart.multipart import MultipartParser, parse_options_header
 
 MAX_HEADER_BYTES = 16 * 1024
+MAX_BOUNDARY_BYTES = 256  # python_multipart's limit (RFC 2046 asks for at most 70)
 SNIFF_BYTES = 64
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 EBML_MAGIC = b"\x1a\x45\xdf\xa3"
@@ -32,6 +35,30 @@ class UploadError(Exception):
     def __init__(self, status: int, message: str):
         self.status = status
         super().__init__(message)
+
+
+class BodyIdleTimeout(UploadError):
+    """No byte of the request body arrived for the idle time: the client stalled or went silent."""
+
+    def __init__(self, idle_s: float, received: int):
+        super().__init__(400, f"RequestTimeout: no data of the request body arrived for {idle_s:g} s "
+                              f"(after {received} bytes); the upload was abandoned, send it again")
+
+
+async def idle_limited(body: AsyncIterator[bytes], idle_s: float) -> AsyncIterator[bytes]:
+    """``body``, raising :class:`BodyIdleTimeout` when the next chunk takes longer than ``idle_s``."""
+    it = body.__aiter__()
+    received = 0
+    while True:
+        try:
+            with anyio.fail_after(idle_s):
+                chunk = await it.__anext__()
+        except StopAsyncIteration:
+            return
+        except TimeoutError:
+            raise BodyIdleTimeout(idle_s, received) from None
+        received += len(chunk)
+        yield chunk
 
 
 @dataclass
@@ -85,12 +112,15 @@ async def receive_multipart(body: AsyncIterator[bytes], content_type: str, incom
                             max_field_bytes: int) -> Received:
     """Parse a ``multipart/form-data`` body with fields ``file`` and ``options``.
 
-    Raises :class:`UploadError`: 415 not multipart, 413 file too large, 422 malformed or unknown
-    fields. On error the temporary file is removed.
+    Raises :class:`UploadError`: 415 not multipart, 413 file too large, 422 malformed, unknown or
+    duplicate fields, 400 (:class:`BodyIdleTimeout`) from an idle-limited ``body``. On error the temporary file is removed.
     """
     ctype, params = parse_options_header(content_type)
     if ctype != b"multipart/form-data" or b"boundary" not in params:
         raise UploadError(415, "POST /v1/jobs takes multipart/form-data with a 'file' field (and optional 'options')")
+    if not 1 <= len(params[b"boundary"]) <= MAX_BOUNDARY_BYTES:
+        raise UploadError(415, f"the multipart/form-data boundary must be 1 to {MAX_BOUNDARY_BYTES} characters, "
+                               f"not {len(params[b'boundary'])}")
     got = Received()
     state: dict = {"name": None, "filename": None, "hdr_field": b"", "hdr_value": b"", "headers": {},
                    "buf": None, "file": None, "hash": None, "error": None}
@@ -122,6 +152,8 @@ async def receive_multipart(body: AsyncIterator[bytes], content_type: str, incom
             state["file"] = open(got.tmp_path, "wb")
             state["hash"] = hashlib.sha256()
         elif name == "options":
+            if got.options is not None:
+                raise UploadError(422, "duplicate field 'options'; send one JSON object in a single 'options' field")
             state["buf"] = bytearray()
         else:
             raise UploadError(422, f"unknown form field {name!r}; expected 'file' and optionally 'options'")
@@ -153,8 +185,8 @@ async def receive_multipart(body: AsyncIterator[bytes], content_type: str, incom
                  "on_header_value": on_header_value, "on_header_end": on_header_end,
                  "on_headers_finished": on_headers_finished, "on_part_data": on_part_data,
                  "on_part_end": on_part_end}
-    parser = MultipartParser(params[b"boundary"], callbacks, max_header_size=MAX_HEADER_BYTES)  # type: ignore[arg-type]
     try:
+        parser = MultipartParser(params[b"boundary"], callbacks, max_header_size=MAX_HEADER_BYTES)  # type: ignore[arg-type]
         async for chunk in body:
             parser.write(chunk)
         parser.finalize()

@@ -11,13 +11,6 @@ import pytest
 from svc_helpers import MAX_UPLOAD_MB, TOKENS, upload, wait_job
 
 
-@pytest.fixture(scope="module")
-def done_job(server, clips):
-    with server.client("alice") as c:
-        job = upload(c, clips["clip"]).json()
-        return wait_job(c, job["id"])
-
-
 def _detail(r: httpx.Response) -> str:
     return json.dumps(r.json()["detail"])
 
@@ -100,6 +93,13 @@ def test_missing_and_unknown_fields(alice, clips):
     data = clips["clip"].read_bytes()
     r = alice.post("/v1/jobs", files=[("file", ("a.mp4", data)), ("file", ("b.mp4", data))])
     assert r.status_code == 422 and "more than one" in r.text
+
+
+@pytest.mark.parametrize("boundary,length", [("", 0), ('""', 0), ("b" * 300, 300)], ids=["empty", "quoted-empty", "long"])
+def test_bad_multipart_boundary(alice, boundary, length):
+    r = alice.post("/v1/jobs", content=b"--x\r\n", headers={"Content-Type": f"multipart/form-data; boundary={boundary}"})
+    assert r.status_code == 415, r.text
+    assert r.json()["detail"] == f"the multipart/form-data boundary must be 1 to 256 characters, not {length}"
 
 
 def test_cut_off_multipart_body(alice):
@@ -190,6 +190,16 @@ def test_range_past_the_end(alice, done_job):
 def test_bad_chunk_file(alice, done_job, file, status):
     r = alice.get(f"/v1/jobs/{done_job['id']}/chunks/0/{file}")
     assert r.status_code == status, r.text
+
+
+@pytest.mark.parametrize("job_id", ["%00", "a%00b", "x" * 65, "abc%0A", "%ED%A0%80"], ids=["nul", "inner-nul", "long",
+                                                                                         "newline", "surrogate"])
+def test_impossible_job_ids(alice, job_id):
+    """Ids no job can have get the same 404 as unknown ones (on PostgreSQL a NUL used to be a 500)."""
+    for r in (alice.get(f"/v1/jobs/{job_id}"), alice.get(f"/v1/jobs/{job_id}/events"),
+              alice.get(f"/v1/jobs/{job_id}/chunks/0/json"), alice.post(f"/v1/jobs/{job_id}:retry"),
+              alice.delete(f"/v1/jobs/{job_id}")):
+        assert r.status_code == 404 and "no job" in r.text, (r.request.url, r.text)
 
 
 def test_bad_chunk_index(alice, done_job):
