@@ -69,9 +69,10 @@ def test_rejected_content(alice, content, status, needle):
     ('{"fps": Infinity}', "Infinity is not a JSON number"),
     ('{"config": ' + '[' * 20000 + ']' * 20000 + '}', "nested too deeply"),
     ('{"segments": [{"frames": ' + '[' * 40 + ']' * 40 + '}]}', "nested deeper than 16"),
+    ('{"fps": ' + '9' * 5000 + '}', "not valid JSON"),
 ], ids=["json", "array", "unknown", "partial-K", "neg-focal", "segment-order", "segment-both", "config-key", "name",
         "depth-camera-half", "depth-camera-not-rigid", "dist-nan", "dist-inf", "fps-inf", "nested-20000",
-        "nested-40"])
+        "nested-40", "int-5000-digits"])
 def test_invalid_options(alice, clips, options, needle):
     before = alice.get("/v1/jobs", params={"page_size": 1}).json()["jobs"]
     r = upload(alice, clips["clip"], options)
