@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 from workers.jobs import DEFAULT_MAX_ATTEMPTS
-from workers.settings import add_worker_arguments, settings_from_args
+from workers.settings import _env_int, add_worker_arguments, settings_from_args
 
 from .settings import DEFAULT_MAX_UPLOAD_MB, DEFAULT_UPLOAD_IDLE_S
 
@@ -154,13 +154,13 @@ def add_commands(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser
     """Add ``serve``, ``worker``, ``submit`` and ``token`` to a ``traceforge`` subparsers object."""
     s = subparsers.add_parser("serve", help="run the REST API with N local worker processes")
     add_worker_arguments(s)
-    s.set_defaults(nice=int(os.environ.get("TRACEFORGE_WORKER_NICE") or 10))
+    s.set_defaults(nice=_env_int("TRACEFORGE_WORKER_NICE", 10))
     s.add_argument("--host", default="127.0.0.1", help="listen address (default %(default)s)")
     s.add_argument("--port", type=int, default=8000, help="listen port (default %(default)s)")
     s.add_argument("--workers", type=int, default=1, help="local worker processes, restarted if they die (default 1)")
     s.add_argument("--max-upload-mb", type=float, default=DEFAULT_MAX_UPLOAD_MB, help="upload size limit, MiB")
     s.add_argument("--upload-idle-s", type=_positive_float,
-                   default=os.environ.get("TRACEFORGE_UPLOAD_IDLE_S") or DEFAULT_UPLOAD_IDLE_S,
+                   default=os.environ.get("TRACEFORGE_UPLOAD_IDLE_S", "").strip() or DEFAULT_UPLOAD_IDLE_S,
                    help="abandon an upload whose body sends nothing for this long, 400 "
                         "[env TRACEFORGE_UPLOAD_IDLE_S; default %(default)s]")
     s.add_argument("--max-attempts", type=int, default=DEFAULT_MAX_ATTEMPTS, help="attempts per job (default 3)")
@@ -202,10 +202,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    level = [logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)]
-    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    return args.func(args)
+    from traceforge.errors import SETUP_ERRORS
+
+    try:  # flag defaults read TRACEFORGE_* variables: a bad one is a set-up error too
+        args = build_parser().parse_args(argv)
+        level = [logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)]
+        logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+        return args.func(args)
+    except SETUP_ERRORS as e:
+        print(f"traceforge: {e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -12,11 +12,6 @@ DEFAULT_MAX_UPLOAD_MB = 2048.0
 DEFAULT_UPLOAD_IDLE_S = 30.0
 
 
-def _env_float(name: str, default: float) -> float:
-    raw = os.environ.get(name)
-    return float(raw) if raw else default
-
-
 @dataclass
 class ServiceSettings:
     """What the API needs to know; ``serve`` builds it from its flags and the environment."""

@@ -81,3 +81,30 @@ def test_every_field_has_one_docstring():
         documented = [n.target.id for i, n in enumerate(body) if isinstance(n, ast.AnnAssign) and i + 1 < len(body)
                       and isinstance(body[i + 1], ast.Expr) and isinstance(body[i + 1].value, ast.Constant)]
         assert documented == [f.name for f in dataclasses.fields(cls)], cls.__name__
+
+
+@pytest.mark.parametrize("argv,env,needle", [
+    (["traceforge.cli", "worker", "--data", "d"], {"TRACEFORGE_LEASE_S": "abc"},
+     "environment variable TRACEFORGE_LEASE_S='abc': expected a number"),
+    (["service.cli", "serve", "--data", "d"], {"TRACEFORGE_WORKER_NICE": "1.5"},
+     "environment variable TRACEFORGE_WORKER_NICE='1.5': expected an integer"),
+    (["workers", "--data", "d"], {"TRACEFORGE_POLL_S": "inf"}, "TRACEFORGE_POLL_S='inf': expected a finite number"),
+])
+def test_one_environment_parser_everywhere(tmp_path, argv, env, needle):
+    """The library, the workers and the API read TRACEFORGE_* the same way: one line, exit 2."""
+    import os
+
+    e = {k: v for k, v in os.environ.items() if not k.startswith("TRACEFORGE_")}
+    e.update(env)
+    r = subprocess.run([sys.executable, "-m", *argv], cwd=tmp_path, env=e, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_learned_settings_from_the_environment_are_checked():
+    from traceforge.learned import LearnedConfig
+
+    with pytest.raises(ConfigError, match="environment variable TRACEFORGE_DTYPE: expected one of"):
+        LearnedConfig.from_env({"TRACEFORGE_DTYPE": "fp8"})
+    with pytest.raises(ConfigError, match="TRACEFORGE_WINDOW='x': expected an integer"):
+        LearnedConfig.from_env({"TRACEFORGE_WINDOW": "x"})
+    assert LearnedConfig.from_env({"TRACEFORGE_DTYPE": "bf16", "TRACEFORGE_WINDOW": " 24 "}).window == 24

@@ -154,11 +154,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    level = [logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)]
-    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     from .errors import SETUP_ERRORS
 
+    try:  # flag defaults read TRACEFORGE_* variables: a bad one is a set-up error too
+        parser = build_parser()
+    except SETUP_ERRORS as e:
+        print(f"traceforge: {e}", file=sys.stderr)
+        return 2
+    args = parser.parse_args(argv)
+    level = [logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)]
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     try:
         return args.func(args)
     except SETUP_ERRORS as e:  # the user's set-up: one line that says what to do, no traceback

@@ -67,24 +67,24 @@ class LearnedConfig:
     @classmethod
     def from_env(cls, environ: dict | None = None, base: "LearnedConfig | None" = None) -> "LearnedConfig":
         """``base`` (the config file's values, else defaults) with the environment's values on top."""
-        env = os.environ if environ is None else environ
+        import typing
+
+        from .config import check_value
+        from .env import env_value
+
+        hints = typing.get_type_hints(cls)
         kw: dict[str, Any] = {} if base is None else {f.name: getattr(base, f.name) for f in fields(cls)}
         for f in fields(cls):
-            raw = env.get(ENV_PREFIX + f.name.upper())
-            if raw is None or raw == "":
-                continue
-            default = f.default
-            if isinstance(default, bool):
-                kw[f.name] = raw.lower() in ("1", "true", "yes", "on")
-            elif isinstance(default, int):
-                kw[f.name] = int(raw)
-            elif isinstance(default, float):
-                kw[f.name] = float(raw)
-            else:
-                kw[f.name] = raw
+            name = ENV_PREFIX + f.name.upper()
+            kind = type(f.default) if f.default is not None else str
+            value = env_value(name, kind, None, environ)
+            if value is not None:
+                kw[f.name] = check_value(hints[f.name], value, f"environment variable {name}")
         cfg = cls(**kw)
         if cfg.window < 2 or not (1 <= cfg.overlap < cfg.window):
-            raise ValueError(f"TRACEFORGE_WINDOW/TRACEFORGE_OVERLAP: need window >= 2 and 1 <= overlap < window "
+            from .config import ConfigError
+
+            raise ConfigError(f"TRACEFORGE_WINDOW/TRACEFORGE_OVERLAP: need window >= 2 and 1 <= overlap < window "
                              f"(got {cfg.window}, {cfg.overlap})")
         return cfg
 

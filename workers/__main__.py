@@ -11,8 +11,14 @@ from .worker import run_worker
 
 
 def main(argv: list[str] | None = None) -> int:
+    from traceforge.errors import SETUP_ERRORS
+
     p = argparse.ArgumentParser(prog="python -m workers", description="Run one TraceForge worker.")
-    add_worker_arguments(p, standalone=True)
+    try:
+        add_worker_arguments(p, standalone=True)  # flag defaults read TRACEFORGE_* variables
+    except SETUP_ERRORS as e:
+        print(f"traceforge worker: {e}", file=sys.stderr)
+        return 2
     p.add_argument("--parent-pid", type=int, help=argparse.SUPPRESS)
     p.add_argument("-v", "--verbose", action="count", default=0, help="info (-v) or debug (-vv) log output")
     args = p.parse_args(argv)

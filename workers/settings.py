@@ -17,13 +17,15 @@ from .jobs import DEFAULT_HEARTBEAT_S, DEFAULT_LEASE_S
 
 
 def _env_float(name: str, default: float) -> float:
-    raw = os.environ.get(name)
-    if raw is None or raw == "":
-        return default
-    try:
-        return float(raw)
-    except ValueError as e:
-        raise SystemExit(f"traceforge: environment variable {name}={raw!r} is not a number") from e
+    from traceforge.env import env_value
+
+    return env_value(name, float, default)
+
+
+def _env_int(name: str, default: int) -> int:
+    from traceforge.env import env_value
+
+    return env_value(name, int, default)
 
 
 @dataclass
@@ -91,7 +93,7 @@ def add_worker_arguments(p: argparse.ArgumentParser, with_data: bool = True, sta
     p.add_argument("--cancel-grace-s", type=float, default=_env_float("TRACEFORGE_CANCEL_GRACE_S", 10.0),
                    help="exit the worker if a canceled job's pipeline has not stopped after this long (0: never) "
                         "[env TRACEFORGE_CANCEL_GRACE_S, default %(default)s]")
-    p.add_argument("--nice", type=int, default=int(_env_float("TRACEFORGE_WORKER_NICE", 0)),
+    p.add_argument("--nice", type=int, default=_env_int("TRACEFORGE_WORKER_NICE", 0),
                    help="lower worker CPU priority by this much [env TRACEFORGE_WORKER_NICE; serve's local "
                         "workers default to 10 so the API stays responsive]")
     p.add_argument("--backoff-s", type=float, default=_env_float("TRACEFORGE_BACKOFF_S", 5.0),
