@@ -7,8 +7,9 @@ applies it only while the job is still ``running`` under that token, so a worker
 lost (it stalled, the job was canceled, deleted, or re-claimed by another worker) can never
 overwrite the newer state. See ``docs/service.md`` for the full queue semantics.
 
-Two implementations share the SQL in :mod:`workers.sqlstore`: SQLite (the embedded default) and
-PostgreSQL (many machines). :func:`open_store` picks one from a URL.
+Two implementations share the queries in :mod:`workers.sqlstore` (SQLAlchemy Core over the tables
+and migrations of :mod:`workers.schema`): SQLite (the embedded default) and PostgreSQL (many
+machines). :func:`open_store` picks one from a URL.
 """
 
 from __future__ import annotations
@@ -107,9 +108,9 @@ class Job:
     uploaded: bool = True
     batch: str | None = None
     result_attempt: int | None = None
-    run_no: int = 0
-    """Set by ``claim`` only (not a column): this claim's number among all claims of the job, counted
-    across ``:retry`` (which resets ``attempts``), so an attempt folder is never reused."""
+    claims: int = 0
+    """Times the job was claimed, counted across ``:retry`` (which resets ``attempts``): the number
+    of the current attempt's folder, so an attempt folder is never reused."""
 
     @classmethod
     def from_row(cls, row: dict[str, Any]) -> "Job":

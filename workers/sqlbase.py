@@ -1,125 +1,76 @@
-"""Connection plumbing of the SQL job stores: a small connection pool, transactions, and a cursor
-that speaks the stores' SQL dialect.
+"""Connection plumbing of the SQL job stores on SQLAlchemy Core: the engine (its pool), explicit
+write transactions, the database clock, and schema migrations.
 
-Statements are written once with ``?`` placeholders and ``{now}`` for the database clock (so every
-machine measures leases on the same clock); a dialect (class attributes) rewrites both, and
-``{for_update}`` / ``{skip_locked}`` become row locks where the database has them.
+Statements are SQLAlchemy Core expressions over the tables of :mod:`workers.schema`, so each dialect
+renders its own placeholders, types and row locks (``with_for_update`` is a no-op on SQLite, whose
+write transaction already serialises writers). Connections run in autocommit mode and the store
+opens its transactions itself: SQLite takes the database write lock up front (``BEGIN IMMEDIATE``),
+so a read-check-write sequence such as a claim or a lease-fenced publish cannot interleave with
+another writer; PostgreSQL uses ``BEGIN`` plus row locks.
 """
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
+from sqlalchemy import literal_column, select
+from sqlalchemy.engine import Connection, Engine
+
+from . import schema
+
 
 class SqlBase:
-    """Pool, transactions and dialect rewriting; the queue itself is :class:`workers.sqlstore.SqlJobStore`."""
+    """Engine, transactions and the clock; the queue itself is :class:`workers.sqlstore.SqlJobStore`."""
 
-    NOW: str = ""  # SQL expression: the database clock in Unix seconds
+    NOW_SQL: str = ""  # SQL expression: the database clock in Unix seconds
     BEGIN: str = "BEGIN"
-    FOR_UPDATE: str = ""  # row lock for read-then-write
-    SKIP_LOCKED: str = ""  # row lock for claimers
-    PLACEHOLDER: str = "?"
-    MAX_POOL = 8
 
-    def __init__(self) -> None:
-        self._pool: list[Any] = []
-        self._pool_lock = threading.Lock()
-        self._sql_cache: dict[str, str] = {}
+    def __init__(self, engine: Engine) -> None:
+        self.engine = engine
+        # Every lease time comes from the database's clock, so machines' clocks need not agree.
+        self.now = literal_column(self.NOW_SQL)
 
-    # -- plumbing --
-    def _connect(self) -> Any:
-        raise NotImplementedError
-
-    def _ddl(self) -> list[str]:
-        raise NotImplementedError
-
-    def _sql(self, sql: str) -> str:
-        out = self._sql_cache.get(sql)
-        if out is None:
-            out = sql.replace("{now}", self.NOW).replace("{for_update}", self.FOR_UPDATE)
-            out = out.replace("{skip_locked}", self.SKIP_LOCKED).replace("?", self.PLACEHOLDER)
-            self._sql_cache[sql] = out
-        return out
+    def _begin(self, conn: Connection) -> None:
+        conn.exec_driver_sql(self.BEGIN)
 
     @contextmanager
-    def _conn(self) -> Iterator[Any]:
-        with self._pool_lock:
-            conn = self._pool.pop() if self._pool else None
-        if conn is None:
-            conn = self._connect()
-        ok = False
-        try:
-            yield conn
-            ok = True
-        finally:
-            # A connection that saw an error may be broken (server restart): do not pool it.
-            if ok:
-                with self._pool_lock:
-                    if len(self._pool) < self.MAX_POOL:
-                        self._pool.append(conn)
-                        conn = None
-            if conn is not None:
-                try:
-                    conn.close()
-                except Exception:  # noqa: BLE001 - closing a dead connection
-                    pass
-
-    @contextmanager
-    def _tx(self) -> Iterator["SqlCursor"]:
+    def _tx(self) -> Iterator[Connection]:
         """A write transaction; commits on success, rolls back on any exception."""
-        with self._conn() as conn:
-            cur = conn.cursor()
-            cur.execute(self.BEGIN)
+        with self.engine.connect() as conn:
+            self._begin(conn)
             try:
-                yield SqlCursor(self, cur)
+                yield conn
             except BaseException:
-                cur.execute("ROLLBACK")
+                conn.exec_driver_sql("ROLLBACK")
                 raise
-            cur.execute("COMMIT")
+            conn.exec_driver_sql("COMMIT")
 
-    def _query(self, sql: str, params: tuple = ()) -> list[dict[str, Any]]:
-        with self._conn() as conn:
-            return SqlCursor(self, conn.cursor()).all(sql, params)
+    def _rows(self, stmt: Any) -> list[dict[str, Any]]:
+        """A read outside any write transaction (never takes SQLite's write lock)."""
+        with self.engine.connect() as conn:
+            return [dict(r) for r in conn.execute(stmt).mappings()]
 
     def close(self) -> None:
-        with self._pool_lock:
-            pool, self._pool = self._pool, []
-        for c in pool:
-            c.close()
+        self.engine.dispose()
 
     def ping(self) -> None:
-        self._query("SELECT 1 AS ok")
+        self._rows(select(literal_column("1").label("ok")))
 
     def init_schema(self) -> None:
-        with self._tx() as c:
-            self._lock_for_ddl(c)
-            for stmt in self._ddl():
-                c.run(stmt)
+        """Create or upgrade the tables (:func:`workers.schema.migrate`); safe from many processes."""
+        with self.engine.connect() as conn:
+            schema.migrate(conn, self._begin, self._lock_for_ddl)
 
-    def _lock_for_ddl(self, c: "SqlCursor") -> None:
-        """Serialise concurrent schema creation (PostgreSQL); SQLite's BEGIN IMMEDIATE already does."""
+    def _lock_for_ddl(self, c: Connection) -> None:
+        """Serialise concurrent schema changes (PostgreSQL); SQLite's BEGIN IMMEDIATE already does."""
 
-    # -- submitters and the API --
 
-class SqlCursor:
-    """A DB-API cursor that speaks the store's SQL (placeholders, ``{now}``) and returns dicts."""
+def one(conn: Connection, stmt: Any) -> dict[str, Any] | None:
+    row = conn.execute(stmt).mappings().first()
+    return dict(row) if row is not None else None
 
-    def __init__(self, store: SqlBase, cur: Any):
-        self.store = store
-        self.cur = cur
 
-    def run(self, sql: str, params: tuple = ()) -> int:
-        self.cur.execute(self.store._sql(sql), params)
-        return self.cur.rowcount
-
-    def all(self, sql: str, params: tuple = ()) -> list[dict[str, Any]]:
-        self.cur.execute(self.store._sql(sql), params)
-        cols = [d[0] for d in self.cur.description]
-        return [dict(zip(cols, r)) for r in self.cur.fetchall()]
-
-    def one(self, sql: str, params: tuple = ()) -> dict[str, Any] | None:
-        rows = self.all(sql, params)
-        return rows[0] if rows else None
+def all_rows(conn: Connection, stmt: Any) -> list[dict[str, Any]]:
+    return [dict(r) for r in conn.execute(stmt).mappings()]

@@ -138,11 +138,11 @@ class Worker:
 
         paths = JobPaths(Path(self.s.data_dir), job.id)
         # Numbered by claim, never reused: a canceled worker may still be writing into an older folder.
-        work = paths.attempt(job.run_no or job.attempts)
+        work = paths.attempt(job.claims or job.attempts)
         input_path = job.resolve_input(self.s.data_dir)
         token = job.lease_token or ""
         outcome = "lost"
-        log.info("job %s attempt %d (run %d): %s", job.id, job.attempts, job.run_no, job.input_name)
+        log.info("job %s attempt %d (run %d): %s", job.id, job.attempts, job.claims, job.input_name)
         with Lease(self.store, job, self.s.lease_s, self.s.heartbeat_s, self.s.cancel_check_s, self.stop,
                    grace_s=self.s.cancel_grace_s, on_stuck=lambda: self._abandon(job, token, work)) as lease:
             try:
@@ -207,7 +207,7 @@ class Worker:
         shutil.rmtree(work, ignore_errors=True)  # already gone when published
         if outcome in ("succeeded", "failed"):
             for old in _attempt_dirs(paths):
-                if old[0] < job.run_no:
+                if old[0] < job.claims:
                     shutil.rmtree(old[1], ignore_errors=True)
             try:
                 paths.attempts.rmdir()  # only when empty: a newer attempt's folder stays

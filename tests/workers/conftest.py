@@ -84,3 +84,13 @@ def clip_dir(tmp_path_factory) -> Path:
     write_video(d / "long.mp4", seq.rgb, seq.fps)
     write_video(d / "clip.mp4", seq.rgb[:32], seq.fps)
     return d
+
+
+@pytest.fixture
+def fast_cfg(tmp_path_factory):
+    """A worker config with fixed 16-frame chunks (fast)."""
+    import json
+
+    p = tmp_path_factory.mktemp("cfg") / "fast.json"
+    p.write_text(json.dumps({"chunk": {"method": "fixed", "window": 16}}))
+    return p

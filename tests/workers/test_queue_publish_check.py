@@ -24,7 +24,7 @@ def test_claim_numbers_keep_counting_across_retries(store, new_job):
     for _ in range(3):
         got = store.claim(W, 30)
         assert got.id == job.id
-        seen.append((got.attempts, got.run_no))
+        seen.append((got.attempts, got.claims))
         store.cancel(job.id)
         store.retry(job.id)
     # :retry resets the attempt count (the user's budget) but never the folder number.

@@ -15,13 +15,6 @@ from workers.settings import WorkerSettings
 from workers.worker import Worker
 
 
-@pytest.fixture
-def fast_cfg(tmp_path_factory):
-    p = tmp_path_factory.mktemp("cfg") / "fast.json"
-    p.write_text(json.dumps({"chunk": {"method": "fixed", "window": 16}}))
-    return p
-
-
 def _worker(store_url, store, cfg, **kw) -> Worker:
     data, url = store_url
     s = WorkerSettings(data_dir=data, db_url=url, config_path=cfg, lease_s=kw.pop("lease_s", 3.0),
