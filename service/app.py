@@ -20,7 +20,8 @@ from pathlib import Path
 from fastapi import FastAPI
 from fastapi.responses import JSONResponse, Response
 
-from workers.jobs import JobStore, open_store
+from workers.jobs import JobStore
+from workers.stores import open_store
 from workers.layout import incoming_dir
 
 from .auth import Authenticator

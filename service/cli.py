@@ -25,7 +25,7 @@ log = logging.getLogger(__name__)
 def cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
-    from workers.jobs import open_store
+    from workers.stores import open_store
     from workers.supervisor import LocalWorkers
 
     from .app import create_app
@@ -71,7 +71,7 @@ def cmd_worker(args: argparse.Namespace) -> int:
 
 
 def cmd_submit(args: argparse.Namespace) -> int:
-    from workers.jobs import open_store
+    from workers.stores import open_store
 
     from .submit import load_partial_config, print_summary, submit_paths, wait_batch
 
@@ -108,7 +108,7 @@ def cmd_submit(args: argparse.Namespace) -> int:
 
 
 def cmd_token(args: argparse.Namespace) -> int:
-    from workers.jobs import open_store
+    from workers.stores import open_store
 
     from .auth import create_token
     from .views import iso

@@ -6,9 +6,12 @@ import argparse
 import json
 import logging
 import sys
+from importlib.metadata import entry_points
 from pathlib import Path
 
 from .config import load_config, to_dict
+
+COMMAND_GROUP = "traceforge.commands"  # entry points: name -> add_commands(subparsers)
 
 
 def _progress_ui():
@@ -143,13 +146,14 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--out", type=Path, default=Path("demo"))
     d.set_defaults(func=cmd_demo)
 
-    # Command groups that live with their code: exports, and the service/worker front doors.
+    # Command groups that live with their code: the exports (library), and any installed front door
+    # that registers an ``add_commands(subparsers)`` under the entry-point group below: the service's
+    # serve/worker/submit/token. The library never imports the applications built on it.
     from .export.cli import add_commands as add_export
 
     add_export(sub)
-    from service.cli import add_commands as add_service
-
-    add_service(sub)
+    for ep in sorted(entry_points(group=COMMAND_GROUP), key=lambda e: e.name):
+        ep.load()(sub)
     return p
 
 

@@ -9,7 +9,7 @@ overwrite the newer state. See ``docs/service.md`` for the full queue semantics.
 
 Two implementations share the queries in :mod:`workers.sqlstore` (SQLAlchemy Core over the tables
 and migrations of :mod:`workers.schema`): SQLite (the embedded default) and PostgreSQL (many
-machines). :func:`open_store` picks one from a URL.
+machines). :func:`workers.stores.open_store` picks one from a URL.
 """
 
 from __future__ import annotations
@@ -230,29 +230,3 @@ class JobStore(abc.ABC):
     @abc.abstractmethod
     def revoke_tokens(self, owner: str) -> int:
         """Delete every token of ``owner``; returns how many."""
-
-
-def open_store(data_dir: Path | str, db_url: str | None = None, init: bool = True) -> JobStore:
-    """The store for ``db_url`` (``postgresql://...``), or SQLite at ``DATA/traceforge.db``.
-
-    ``sqlite:///path/file.db`` selects another SQLite file. A PostgreSQL URL may carry
-    ``?schema=NAME`` to keep TraceForge's tables in their own schema.
-    """
-    if db_url and db_url.startswith(("postgresql://", "postgres://")):
-        from .pg_store import PostgresJobStore
-
-        store: JobStore = PostgresJobStore(db_url)
-    else:
-        from .sqlite_store import SqliteJobStore
-
-        if db_url and db_url.startswith("sqlite:///"):
-            path = Path(db_url[len("sqlite:///"):])
-        elif db_url:
-            raise ValueError(f"unsupported --db URL {db_url!r}: use postgresql://... or sqlite:///path")
-        else:
-            path = Path(data_dir) / DB_FILE
-        path.parent.mkdir(parents=True, exist_ok=True)
-        store = SqliteJobStore(path)
-    if init:
-        store.init_schema()
-    return store

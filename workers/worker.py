@@ -29,7 +29,8 @@ from typing import Any, Callable
 from traceforge.config import to_dict
 from traceforge.job_config import public_config
 
-from .jobs import Job, JobStore, WorkerInfo, open_store
+from .jobs import Job, JobStore, WorkerInfo
+from .stores import open_store
 from .layout import JobPaths, finish_attempt, publish
 from .lease import Lease
 from .settings import WorkerSettings

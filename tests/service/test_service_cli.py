@@ -47,7 +47,7 @@ def test_submit_follows_the_batch(tmp_path, clips):
         _stop(w)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "2 of 2 jobs succeeded" in r.stdout and "queued 2 job(s)" in r.stderr
-    from workers.jobs import open_store
+    from workers.stores import open_store
 
     store = open_store(data)
     jobs = store.list_jobs("local")
@@ -67,7 +67,7 @@ def test_submit_no_wait_then_worker_until_idle(tmp_path, clips):
     w = subprocess.run([sys.executable, "-m", "service.cli", "worker", "--data", str(data), "--config",
                         str(clips["cfg"]), "--exit-when-idle"], cwd=REPO, env=ENV, capture_output=True, timeout=120)
     assert w.returncode == 0
-    from workers.jobs import open_store
+    from workers.stores import open_store
 
     store = open_store(data)
     by_name = {j.input_name: j for j in store.list_jobs("local")}
@@ -105,7 +105,7 @@ def test_postgres_api_and_remote_workers(tmp_path, clips):
         for w in workers:
             _stop(w)
         srv.stop()
-        from workers.jobs import open_store
+        from workers.stores import open_store
 
         open_store(data, url, init=False).drop_schema()  # type: ignore[attr-defined]
 
@@ -124,7 +124,7 @@ def test_sigterm_gives_the_job_back(tmp_path, clips):
     """A stand-alone worker stopped mid-job (SIGTERM) releases it: queued again, no attempt used."""
     import time
 
-    from workers.jobs import open_store
+    from workers.stores import open_store
 
     data = tmp_path / "data"
     r = _cli("submit", str(clips["long"]), "--data", str(data), "--no-wait")

@@ -8,7 +8,8 @@ import threading
 import time
 from collections import Counter
 
-from workers.jobs import WorkerInfo, open_store
+from workers.jobs import WorkerInfo
+from workers.stores import open_store
 
 N_JOBS = 60
 

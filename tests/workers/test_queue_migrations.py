@@ -12,7 +12,8 @@ from pathlib import Path
 from sqlalchemy import create_engine
 
 from workers import schema
-from workers.jobs import CANCELED, FAILED, QUEUED, RUNNING, SUCCEEDED, WorkerInfo, open_store
+from workers.jobs import CANCELED, FAILED, QUEUED, RUNNING, SUCCEEDED, WorkerInfo
+from workers.stores import open_store
 from workers.layout import JobPaths
 from workers.pg_store import _sqlalchemy_url, split_schema
 from workers.settings import WorkerSettings

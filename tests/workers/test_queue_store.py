@@ -203,7 +203,7 @@ def test_tokens(store):
 
 
 def test_schema_init_is_idempotent(store_url):
-    from workers.jobs import open_store
+    from workers.stores import open_store
 
     data, url = store_url
     a = open_store(data, url)

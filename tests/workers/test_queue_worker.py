@@ -206,7 +206,7 @@ def test_worker_set_overrides_reach_the_base_config_and_child_workers(tmp_path, 
     assert s.max_jobs == 2 and s.config_set == ("chunk.window=8", "instructions.model=qwen2.5-vl")
     again = settings_from_args(p.parse_args(worker_argv(s)))  # what serve hands its local workers
     assert again.config_set == s.config_set
-    from workers.jobs import open_store
+    from workers.stores import open_store
 
     store = open_store(tmp_path)
     try:
