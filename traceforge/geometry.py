@@ -101,6 +101,28 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     ], -2)
 
 
+def matrix_to_quat(R: np.ndarray) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) -> unit quaternions ``qx qy qz qw`` (..., 4) with ``qw >= 0``.
+
+    Each rotation uses the best-conditioned of the four closed forms (the largest of |w|, |x|, |y|,
+    |z|), so no branch divides by a small number.
+    """
+    m = np.asarray(R, np.float64).reshape(np.shape(R)[:-2] + (9,))
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = np.moveaxis(m, -1, 0)
+    q_abs = np.sqrt(np.maximum(0.0, np.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22,
+                                              1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1)))
+    cand = np.stack([  # rows: the quaternion (w, x, y, z) scaled by 2 q_abs[k], from branch k
+        np.stack([q_abs[..., 0] ** 2, m21 - m12, m02 - m20, m10 - m01], -1),
+        np.stack([m21 - m12, q_abs[..., 1] ** 2, m10 + m01, m02 + m20], -1),
+        np.stack([m02 - m20, m10 + m01, q_abs[..., 2] ** 2, m12 + m21], -1),
+        np.stack([m10 - m01, m20 + m02, m21 + m12, q_abs[..., 3] ** 2], -1),
+    ], -2) / (2.0 * np.maximum(q_abs[..., None], 0.1))
+    best = np.take_along_axis(cand, q_abs.argmax(-1)[..., None, None], axis=-2)[..., 0, :]
+    out = best[..., [1, 2, 3, 0]]
+    out = out / np.linalg.norm(out, axis=-1, keepdims=True)
+    return np.where(out[..., 3:4] < 0, -out, out)
+
+
 def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool = True) -> tuple[float, np.ndarray, np.ndarray]:
     """Similarity ``dst ~ s R src + t`` from corresponding points (N, 3); returns (s, R, t)."""
     mu_s, mu_d = src.mean(0), dst.mean(0)

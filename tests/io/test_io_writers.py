@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from traceforge.io.tum import quat_to_matrix
-from traceforge.synthetic.writers import MSGDEFS, depth_to_u16, matrix_to_quat, write_video
+from traceforge.geometry import matrix_to_quat, quat_to_matrix
+from traceforge.synthetic.writers import MSGDEFS, depth_to_u16, write_video
 
 
 def test_quaternion_round_trip():
@@ -11,7 +11,8 @@ def test_quaternion_round_trip():
     q[:4] = [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]  # each branch of the solver
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     R = quat_to_matrix(q)
-    back = np.array([matrix_to_quat(r) for r in R])
+    back = matrix_to_quat(R)
+    assert np.allclose(back, [matrix_to_quat(r) for r in R])  # batched and one by one agree
     np.testing.assert_allclose(quat_to_matrix(back), R, atol=1e-12)
     assert np.all(back[:, 3] >= 0)
 

@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from traceforge import geometry as geo
-from traceforge.camera.vggt import (VGGTBackend, decode_pose_encoding, encode_pose, mat_to_quat, metric_align,
-                                    plan_windows, quat_to_mat, resize_geometry, to_video)
+from traceforge.camera.vggt import (VGGTBackend, decode_pose_encoding, encode_pose, metric_align, plan_windows,
+                                    resize_geometry, to_video)
+from traceforge.geometry import matrix_to_quat, quat_to_matrix
 from traceforge.config import Config
 from traceforge.learned import LearnedConfig
 from traceforge.lift import point_depth, to_reference
@@ -51,13 +52,13 @@ def test_pose_encoding_matches_upstream_layout():
     rng = np.random.default_rng(0)
     q = rng.normal(size=(2, 5, 4))
     q /= np.linalg.norm(q, axis=-1, keepdims=True)
-    R = quat_to_mat(q)
+    R = quat_to_matrix(q)
     assert np.allclose(R @ np.swapaxes(R, -1, -2), np.eye(3), atol=1e-9)
-    q2 = mat_to_quat(R)
-    assert np.allclose(quat_to_mat(q2), R, atol=1e-9) and np.all(q2[..., 3] >= 0)
+    q2 = matrix_to_quat(R)
+    assert np.allclose(quat_to_matrix(q2), R, atol=1e-9) and np.all(q2[..., 3] >= 0)
     # scalar-last (x, y, z, w): 90 degrees about z
     Rz = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
-    assert np.allclose(mat_to_quat(Rz), [0, 0, np.sqrt(0.5), np.sqrt(0.5)])
+    assert np.allclose(matrix_to_quat(Rz), [0, 0, np.sqrt(0.5), np.sqrt(0.5)])
     ext = np.concatenate([R, rng.normal(size=(2, 5, 3, 1))], -1)
     hw = (294, 518)
     K = np.zeros((2, 5, 3, 3))

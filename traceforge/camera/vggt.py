@@ -95,41 +95,12 @@ def to_video(maps: np.ndarray, width: int, height: int, fill: float = 0.0) -> np
 
 
 # ------------------------------------------------------------------------------------ pose encoding
-def quat_to_mat(q: np.ndarray) -> np.ndarray:
-    """Quaternions (..., 4) scalar-last (x, y, z, w) -> rotations (..., 3, 3) (upstream ``quat_to_mat``)."""
-    i, j, k, r = np.moveaxis(q, -1, 0)
-    two_s = 2.0 / (q * q).sum(-1)
-    o = np.stack([
-        1 - two_s * (j * j + k * k), two_s * (i * j - k * r), two_s * (i * k + j * r),
-        two_s * (i * j + k * r), 1 - two_s * (i * i + k * k), two_s * (j * k - i * r),
-        two_s * (i * k - j * r), two_s * (j * k + i * r), 1 - two_s * (i * i + j * j),
-    ], -1)
-    return o.reshape(q.shape[:-1] + (3, 3))
-
-
-def mat_to_quat(R: np.ndarray) -> np.ndarray:
-    """Rotations (..., 3, 3) -> unit quaternions (..., 4) x y z w with w >= 0 (upstream ``mat_to_quat``)."""
-    m = R.reshape(R.shape[:-2] + (9,))
-    m00, m01, m02, m10, m11, m12, m20, m21, m22 = np.moveaxis(m, -1, 0)
-    q_abs = np.sqrt(np.maximum(0.0, np.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22,
-                                              1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1)))
-    cand = np.stack([
-        np.stack([q_abs[..., 0] ** 2, m21 - m12, m02 - m20, m10 - m01], -1),
-        np.stack([m21 - m12, q_abs[..., 1] ** 2, m10 + m01, m02 + m20], -1),
-        np.stack([m02 - m20, m10 + m01, q_abs[..., 2] ** 2, m12 + m21], -1),
-        np.stack([m10 - m01, m20 + m02, m21 + m12, q_abs[..., 3] ** 2], -1),
-    ], -2) / (2.0 * np.maximum(q_abs[..., None], 0.1))
-    best = np.take_along_axis(cand, q_abs.argmax(-1)[..., None, None], axis=-2)[..., 0, :]  # r i j k
-    out = best[..., [1, 2, 3, 0]]
-    return np.where(out[..., 3:4] < 0, -out, out)
-
-
 def decode_pose_encoding(pose_enc: np.ndarray, image_size_hw: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """Upstream ``pose_encoding_to_extri_intri`` ("absT_quaR_FoV") in numpy: (..., 9) ->
     extrinsic (..., 3, 4) camera-from-world, intrinsic (..., 3, 3) in pixels of an ``image_size_hw`` image."""
     pe = np.asarray(pose_enc, np.float64)
     T, quat, fov_h, fov_w = pe[..., :3], pe[..., 3:7], pe[..., 7], pe[..., 8]
-    ext = np.concatenate([quat_to_mat(quat), T[..., None]], -1)
+    ext = np.concatenate([geo.quat_to_matrix(quat), T[..., None]], -1)
     H, W = image_size_hw
     K = np.zeros(pe.shape[:-1] + (3, 3))
     K[..., 0, 0] = (W / 2.0) / np.tan(fov_w / 2.0)
@@ -145,7 +116,7 @@ def encode_pose(extrinsic: np.ndarray, intrinsic: np.ndarray, image_size_hw: tup
     H, W = image_size_hw
     fov_h = 2 * np.arctan((H / 2) / intrinsic[..., 1, 1])
     fov_w = 2 * np.arctan((W / 2) / intrinsic[..., 0, 0])
-    return np.concatenate([extrinsic[..., :3, 3], mat_to_quat(extrinsic[..., :3, :3]),
+    return np.concatenate([extrinsic[..., :3, 3], geo.matrix_to_quat(extrinsic[..., :3, :3]),
                            fov_h[..., None], fov_w[..., None]], -1).astype(np.float32)
 
 

@@ -15,6 +15,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .. import geometry as geo
+
 log = logging.getLogger(__name__)
 
 TUM_T0 = 1700000000.0  # first timestamp of written TUM / MCAP data, seconds (arbitrary epoch)
@@ -76,29 +78,6 @@ def depth_to_u16(depth: np.ndarray, per_metre: float) -> np.ndarray:
     return np.clip(np.round(d * per_metre), 0, 65535).astype(np.uint16)
 
 
-def matrix_to_quat(R: np.ndarray) -> np.ndarray:
-    """(3, 3) rotation -> quaternion ``qx qy qz qw`` with qw >= 0."""
-    m = np.asarray(R, np.float64)
-    w = np.sqrt(max(0.0, 1 + m[0, 0] + m[1, 1] + m[2, 2])) / 2
-    x = np.sqrt(max(0.0, 1 + m[0, 0] - m[1, 1] - m[2, 2])) / 2
-    y = np.sqrt(max(0.0, 1 - m[0, 0] + m[1, 1] - m[2, 2])) / 2
-    z = np.sqrt(max(0.0, 1 - m[0, 0] - m[1, 1] + m[2, 2])) / 2
-    # signs from the off-diagonals; the largest component is taken positive for stability
-    q = np.array([x, y, z, w])
-    k = int(np.argmax(q))
-    s = [m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]]  # 4w*(x, y, z)
-    pxy, pxz, pyz = m[1, 0] + m[0, 1], m[0, 2] + m[2, 0], m[2, 1] + m[1, 2]  # 4xy, 4xz, 4yz
-    if k == 3:
-        q[:3] = np.array(s) / (4 * w)
-    elif k == 0:
-        q = np.array([x, pxy / (4 * x), pxz / (4 * x), s[0] / (4 * x)])
-    elif k == 1:
-        q = np.array([pxy / (4 * y), y, pyz / (4 * y), s[1] / (4 * y)])
-    else:
-        q = np.array([pxz / (4 * z), pyz / (4 * z), z, s[2] / (4 * z)])
-    return q if q[3] >= 0 else -q
-
-
 def write_tum(folder: Path, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, fps: float,
               cam_from_world: np.ndarray | None = None, t0: float = TUM_T0) -> Path:
     """TUM RGB-D layout: ``rgb/<t>.png``, ``depth/<t>.png`` (uint16, 5000 per metre), ``rgb.txt``,
@@ -123,7 +102,7 @@ def write_tum(folder: Path, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, f
         lines = [head, "# timestamp tx ty tz qx qy qz qw (camera-to-world)\n"]
         for n, T in zip(names, np.asarray(cam_from_world, np.float64)):
             W = np.linalg.inv(T)
-            q = matrix_to_quat(W[:3, :3])
+            q = geo.matrix_to_quat(W[:3, :3])
             lines.append(n + " " + " ".join(f"{v:.9f}" for v in (*W[:3, 3], *q)) + "\n")
         (folder / "groundtruth.txt").write_text("".join(lines))
     return folder
