@@ -1,6 +1,7 @@
 """Input readers for ``traceforge process``: videos, image folders, TUM RGB-D folders, ROS 2 MCAP.
 
-:func:`open_source` picks a reader by asking each registered reader's ``detect(path)`` in turn,
+:func:`open_source` picks a reader by asking each registered reader's ``detect(path)`` in turn
+(:mod:`traceforge.io.readers`; a reader is one module that registers itself),
 applies the sidecar JSON (:mod:`traceforge.io.sidecar`), maps depth from a separate depth camera
 into the colour camera when the sidecar describes one (:mod:`traceforge.io.register`), and, when
 the camera has lens distortion, wraps the source so frames come out undistorted (pinhole; see
@@ -12,43 +13,29 @@ Heavy decoders (PyAV, mcap) are imported only when a file of that kind is opened
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 
-from traceforge.io import images, mcap, tum, video
-from traceforge.io.base import BaseSource, Source, UndistortedSource, has_distortion
+from traceforge.io import images, mcap, tum, video  # noqa: F401 - the built-in readers register themselves
+from traceforge.io.base import Source, UndistortedSource, has_distortion
 from traceforge.io.discover import discover
 from traceforge.io.errors import InputError
+from traceforge.io.readers import Reader, readers
 from traceforge.io.register import RegisteredDepthSource
 from traceforge.io.sidecar import apply_sidecar, find_sidecar, parse_sidecar
 
 log = logging.getLogger(__name__)
 
-__all__ = ["READERS", "InputError", "Reader", "Source", "detect_kind", "discover",
-           "open_source"]
+__all__ = ["InputError", "Reader", "Source", "detect_kind", "discover", "open_source", "readers"]
 
 
-@dataclass(frozen=True)
-class Reader:
-    detect: Callable[[Path], bool]
-    open: Callable[..., BaseSource]  # open(path, color_topic=None, depth_topic=None)
-
-
-# Checked in this order: a TUM folder also looks like a folder of things, so it goes before
-# the plain image folder.
-READERS: dict[str, Reader] = {
-    "tum": Reader(tum.detect, lambda p, **_: tum.open_tum(p)),
-    "images": Reader(images.detect, lambda p, **_: images.open_images(p)),
-    "video": Reader(video.detect, lambda p, **_: video.open_video(p)),
-    "mcap": Reader(mcap.detect, lambda p, color_topic=None, depth_topic=None, **_:
-                   mcap.open_mcap(p, color_topic, depth_topic)),
-}
+def _reader_for(path: Path) -> Reader | None:
+    return next((r for r in readers() if r.detect(Path(path))), None)
 
 
 def detect_kind(path: Path) -> str | None:
-    """The kind of input at ``path`` ("tum", "images", "video", "mcap") or None."""
-    return next((kind for kind, r in READERS.items() if r.detect(Path(path))), None)
+    """The kind of input at ``path`` ("tum", "images", "video", "mcap", ...) or None."""
+    r = _reader_for(path)
+    return r.kind if r else None
 
 
 def open_source(path: Path, color_topic: str | None = None,
@@ -60,13 +47,14 @@ def open_source(path: Path, color_topic: str | None = None,
     path = Path(path)
     if not path.exists():
         raise InputError(path, "no such file or folder")
-    kind = detect_kind(path)
-    if kind is None:
+    reader = _reader_for(path)
+    if reader is None:
         what = "folder" if path.is_dir() else "file"
         raise InputError(path, f"not a supported input {what} (expected a video "
                                f"{'/'.join(sorted(video.VIDEO_EXTS))}, an .mcap recording, a "
                                "folder of images, or a TUM RGB-D folder with rgb.txt and depth.txt)")
-    src = READERS[kind].open(path, color_topic=color_topic, depth_topic=depth_topic)
+    kind = reader.kind
+    src = reader.open(path, color_topic=color_topic, depth_topic=depth_topic)
     try:
         sc_path = find_sidecar(path)
         if sc_path is not None:

@@ -1,8 +1,8 @@
 """Expand the paths given to ``traceforge process`` into input items.
 
-An input item is a video file, an .mcap file, a TUM RGB-D folder (has rgb.txt and depth.txt; not
-descended into), or an image folder (>= 2 images making up most of its files, and no inputs in
-its subfolders). Directories are walked recursively; files found there that are not inputs
+An input item is whatever a registered reader (:mod:`traceforge.io.readers`) takes: a file with one of
+the readers' extensions (video, .mcap), a folder a reader claims whole (a TUM RGB-D folder, not
+descended into), or a folder a reader claims as a leaf (an image folder with no inputs below it). Directories are walked recursively; files found there that are not inputs
 (sidecar .json, .txt, ...) and hidden entries are skipped. A path given explicitly is always
 returned, whatever it is, so the pipeline can report it as failed with a reason.
 """
@@ -13,12 +13,13 @@ import logging
 import os
 from pathlib import Path
 
-from traceforge.io import images, tum
-from traceforge.io.video import VIDEO_EXTS
+from traceforge.io.readers import file_exts, readers
 
 log = logging.getLogger(__name__)
 
-FILE_EXTS = VIDEO_EXTS | {".mcap"}
+
+def _claims(folder: Path, how: str) -> bool:
+    return any(r.folder == how and r.detect(folder) for r in readers())
 
 
 def _walk(folder: Path, seen: set[str]) -> list[Path]:
@@ -27,7 +28,7 @@ def _walk(folder: Path, seen: set[str]) -> list[Path]:
     if key in seen:  # symlink loop, or a folder reached twice
         return []
     seen.add(key)
-    if tum.detect(folder):
+    if _claims(folder, "whole"):  # e.g. a TUM folder: an input in its own right, not descended into
         return [folder]
     try:
         entries = sorted(p for p in folder.iterdir() if not p.name.startswith("."))
@@ -38,9 +39,10 @@ def _walk(folder: Path, seen: set[str]) -> list[Path]:
     for p in entries:
         if p.is_dir():
             found += _walk(p, seen)
-    if not found and images.is_image_folder(folder):
+    if not found and _claims(folder, "leaf"):  # e.g. an image folder with no inputs below it
         return [folder]
-    found += [p for p in entries if p.is_file() and p.suffix.lower() in FILE_EXTS]
+    exts = file_exts()
+    found += [p for p in entries if p.is_file() and p.suffix.lower() in exts]
     return found
 
 

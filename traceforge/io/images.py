@@ -18,6 +18,7 @@ import numpy as np
 
 from traceforge.io.base import BaseSource
 from traceforge.io.errors import InputError
+from traceforge.io.readers import Reader, register
 from traceforge.types import Frame, SourceInfo
 
 log = logging.getLogger(__name__)
@@ -88,3 +89,6 @@ class ImageFolderSource(BaseSource):
 
 def open_images(folder: Path) -> ImageFolderSource:
     return ImageFolderSource(Path(folder))
+
+
+register(Reader("images", detect, lambda p, **_: open_images(p), order=20, folder="leaf"))

@@ -28,6 +28,7 @@ import numpy as np
 from traceforge.io import mcap_topics as mt
 from traceforge.io.base import BaseSource, fps_from_stamps
 from traceforge.io.errors import InputError
+from traceforge.io.readers import Reader, register
 from traceforge.types import Frame, SourceInfo
 
 log = logging.getLogger(__name__)
@@ -300,3 +301,7 @@ class McapSource(BaseSource):
 def open_mcap(path: Path, color_topic: str | None = None,
               depth_topic: str | None = None) -> McapSource:
     return McapSource(Path(path), color_topic, depth_topic)
+
+
+register(Reader("mcap", detect, lambda p, color_topic=None, depth_topic=None, **_: open_mcap(p, color_topic, depth_topic),
+                order=40, file_exts=frozenset({".mcap"})))

@@ -24,6 +24,7 @@ from traceforge.geometry import quat_to_matrix
 from traceforge.io.base import BaseSource, fps_from_stamps
 from traceforge.io.errors import InputError
 from traceforge.io.images import read_rgb
+from traceforge.io.readers import Reader, register
 from traceforge.types import Frame, SourceInfo
 
 log = logging.getLogger(__name__)
@@ -162,3 +163,6 @@ class TumSource(BaseSource):
 
 def open_tum(folder: Path) -> TumSource:
     return TumSource(Path(folder))
+
+
+register(Reader("tum", detect, lambda p, **_: open_tum(p), order=10, folder="whole"))

@@ -27,6 +27,7 @@ import numpy as np
 
 from traceforge.io.base import BaseSource
 from traceforge.io.errors import InputError
+from traceforge.io.readers import Reader, register
 from traceforge.types import Frame, SourceInfo
 
 log = logging.getLogger(__name__)
@@ -171,3 +172,6 @@ class CvVideoSource(BaseSource):
         if self.info.n_frames and n < self.info.n_frames:
             _short_failure(self, n, f"the container lists {self.info.n_frames} frames "
                                     "(file truncated?)")
+
+
+register(Reader("video", detect, lambda p, **_: open_video(p), order=30, file_exts=VIDEO_EXTS))
