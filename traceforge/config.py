@@ -174,6 +174,14 @@ class PoseConfig:
     """Fraction of a chunk's frames that need a reliable pose for the chunk to be 3D."""
     min_depth_fill: float = 0.3
     """Fraction of grid points with valid depth in the reference frame needed for 3D."""
+    rolling_shutter_s: float = 0.0
+    """Rolling-shutter readout time of the colour camera, first row to last, seconds (0 = global
+    shutter). When set, the sensor backend rotates each observation to its frame's middle-row pose
+    with the angular velocity of its own first pass, and the lift does the same."""
+    depth_timing: bool = True
+    """Read depth at the depth image's own time stamp when it differs from the colour's (TUM): the
+    sensor backend maps each colour ray through the camera motion between the two, interpolated
+    from its own first-pass poses."""
 
 
 @dataclass

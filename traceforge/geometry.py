@@ -143,3 +143,26 @@ def sample_depth(depth: np.ndarray, uv: np.ndarray, edge_tol: float = 0.05) -> n
     near = np.where(np.isfinite(near) & (near > 0), near, np.nan)
     out[inside] = np.where(smooth, bil, near)
     return out
+
+
+def rotate(rotvec: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Rotate points ``p`` (..., 3) each by its own rotation vector ``rotvec`` (..., 3) (Rodrigues)."""
+    th = np.linalg.norm(rotvec, axis=-1, keepdims=True)
+    k = np.divide(rotvec, th, out=np.zeros_like(rotvec, dtype=np.float64), where=th > 0)
+    c, s = np.cos(th), np.sin(th)
+    return p * c + np.cross(k, p) * s + k * np.sum(k * p, axis=-1, keepdims=True) * (1 - c)
+
+
+def rotvec(R: np.ndarray) -> np.ndarray:
+    """Rotation vectors (..., 3) of rotation matrices (..., 3, 3) (angles below 180 degrees)."""
+    c = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
+    th = np.arccos(c)
+    w = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
+    s = np.sin(th)
+    scale = np.where(s > 1e-9, th / (2 * np.where(s > 1e-9, s, 1.0)), 0.5)
+    return w * scale[..., None]
+
+
+def rotation_from_rotvec(r: np.ndarray) -> np.ndarray:
+    """Rotation matrix (3, 3) of one rotation vector (3,)."""
+    return np.stack([rotate(np.asarray(r, np.float64), e) for e in np.eye(3)], axis=1)

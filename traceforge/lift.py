@@ -26,6 +26,10 @@ def to_reference(tracks: Tracks, z: np.ndarray, cams: Cameras) -> tuple[np.ndarr
     """
     K = cams.K
     p_cam = geo.lift(tracks.uv.astype(np.float64), z, K)
+    if cams.row_rotvec is not None:  # rolling shutter: each row's point at its frame's middle-row pose
+        H = cams.depth.shape[1]
+        f = 2.0 * (tracks.uv[..., 1].astype(np.float64) / max(H - 1, 1) - 0.5)
+        p_cam = geo.rotate(-cams.row_rotvec[:, None, :] * f[..., None], p_cam)
     ref_from_cam = geo.invert(np.nan_to_num(cams.cam_from_ref, nan=0.0))
     p_ref = geo.transform(ref_from_cam[:, None], p_cam)
     uvz = geo.project(p_ref, K)

@@ -57,6 +57,7 @@ class Frame:
     time: float  # seconds from the start of the source
     rgb: np.ndarray  # (H, W, 3) uint8, RGB
     depth: np.ndarray | None = None  # (H, W) float32 metres, 0 = unknown; None if no depth stream
+    depth_time: float | None = None  # the depth image's own time (same clock as ``time``); None = ``time``
 
 
 @dataclass
@@ -84,6 +85,8 @@ class Clip:
     indices: np.ndarray  # (T,) int source frame indices
     fps: float
     cache: dict = field(default_factory=dict, repr=False)  # derived per-frame data shared by stages
+    times: np.ndarray | None = None  # (T,) colour times, seconds; None = frames evenly at ``fps``
+    depth_times: np.ndarray | None = None  # (T,) each depth image's own time; None = ``times``
 
     @property
     def size(self) -> tuple[int, int]:
@@ -117,7 +120,11 @@ class Cameras:
     quality: dict[str, Any] = field(default_factory=dict)
     reason: str | None = None
     point_depth: np.ndarray | None = None  # optional (T, N) depth at tracked points (backends that
-    # estimate depth only at the tracks); NaN = unknown. Used instead of sampling ``depth``.
+    # estimate depth only at the tracks, or correct it for timing); NaN = unknown. Used instead of
+    # sampling ``depth``.
+    row_rotvec: np.ndarray | None = None  # optional (T, 3) rolling shutter: the camera rotation
+    # (rotation vector, camera frame) from the middle row to the last; image row v was seen at pose
+    # ``exp(row_rotvec * (v / (H - 1) - 0.5) * 2) @ cam_from_ref`` (see camera/_timing.py).
 
 
 @dataclass

@@ -18,6 +18,7 @@ from .. import geometry as geo
 from ..config import Config
 from ..registry import CAMERAS
 from ..types import Cameras, Clip, SourceInfo, Tracks
+from . import _timing
 
 log = logging.getLogger(__name__)
 
@@ -58,56 +59,93 @@ def register_to_reference(
     return geo.se3(R, tvec.reshape(3)), stats
 
 
-def keyframe_poses(clip: Clip, K: np.ndarray, cfg: Config, anchor: Tracks | None = None
-                   ) -> tuple[np.ndarray, list[dict]]:
+@dataclasses.dataclass
+class Motion:
+    """What the timing corrections need from a previous pass (see :mod:`._timing`)."""
+
+    w: np.ndarray  # (T, 3) angular velocity, rad/s, camera frame
+    v: np.ndarray  # (T, 3) linear velocity, m/s
+    depth_dt: np.ndarray  # (T,) depth time minus colour time, seconds
+    readout_s: float  # rolling-shutter readout time, seconds (0 = global shutter)
+
+    def depth_pose(self, t: int) -> np.ndarray | None:
+        return _timing.depth_motion(self.w[t], self.v[t], float(self.depth_dt[t]))
+
+
+def lift_points(depth: np.ndarray, uv: np.ndarray, K: np.ndarray, c, motion: Motion | None, t: int
+                ) -> np.ndarray:
+    """Camera points (N, 3) at frame t's middle-row pose for pixels ``uv``; NaN rows where unknown."""
+    H = depth.shape[0]
+    if motion is None:
+        z = geo.sample_depth(depth, uv, c.depth_edge_tol)
+        return geo.lift(uv.astype(np.float64), z, K)
+    z = _timing.depth_at_colour(depth, uv, K, motion.depth_pose(t), c.depth_edge_tol)
+    p = geo.lift(uv.astype(np.float64), z, K)
+    return _timing.unroll_points(p, uv[:, 1], motion.w[t], H, motion.readout_s)
+
+
+def keyframe_poses(clip: Clip, K: np.ndarray, cfg: Config, anchor: Tracks | None = None,
+                   motion: Motion | None = None, cache: dict | None = None) -> tuple[np.ndarray, list[dict]]:
     """``cam_from_ref`` (T, 4, 4) by PnP of each frame against the last keyframe's lifted corners.
 
     Fresh corners are detected in each keyframe and tracked only until the next one, so tracks stay
     short (little drift); their 3D points are the keyframe depth mapped into the reference camera
     with the keyframe's pose. A new keyframe starts every ``keyframe_every`` frames or when the
-    tracked corners run low. NaN poses mark frames that could not be registered.
+    tracked corners run low. NaN poses mark frames that could not be registered. With ``motion``
+    the rolling shutter and the depth's own time are corrected; ``cache`` keeps each keyframe's
+    corner tracks so a second pass does not track again.
     """
     from ..tracking.lk import LKTracker, gray_frames
 
     c, tc = cfg.camera, cfg.track
-    T = clip.frames.shape[0]
+    T, H = clip.frames.shape[0], clip.frames.shape[1]
+    cache = {} if cache is None else cache
     # Pose tracking runs at 1/2^k resolution: many short tracks matter more than sub-pixel precision.
     k = c.pose_downscale
-    pyr = [cv2.resize(g, None, fx=0.5**k, fy=0.5**k, interpolation=cv2.INTER_AREA) for g in gray_frames(clip)] if k else gray_frames(clip)
+    if "pose_pyr" not in clip.cache:
+        clip.cache["pose_pyr"] = [cv2.resize(g, None, fx=0.5**k, fy=0.5**k, interpolation=cv2.INTER_AREA)
+                                  for g in gray_frames(clip)] if k else gray_frames(clip)
+    pyr = clip.cache["pose_pyr"]
     s = 2.0**k
     lk = LKTracker(dataclasses.replace(cfg, track=dataclasses.replace(tc, lk_window=c.pose_lk_window)))
+
+    def observed(t, uv):  # pixels as a global-shutter camera at frame t's middle row sees them
+        if motion is None:
+            return uv.astype(np.float64)
+        return _timing.unroll_pixels(uv, motion.w[t], K, H, motion.readout_s)
+
     a_obj = a_uv = a_ok = None
     if anchor is not None:
-        za = geo.sample_depth(clip.depth[0], anchor.uv[0], c.depth_edge_tol)
-        a_ok = anchor.vis & valid_depth(za, c)[None]
-        a_obj = geo.lift(anchor.uv[0].astype(np.float64), za, K)
-        a_uv = anchor.uv.astype(np.float64)
+        a_obj = lift_points(clip.depth[0], anchor.uv[0], K, c, motion, 0)
+        a_ok = anchor.vis & valid_depth(a_obj[:, 2], c)[None]
+        a_uv = anchor.uv
     poses = np.full((T, 4, 4), np.nan)
     poses[0] = np.eye(4)
     stats: list[dict] = [{"points": 0, "inliers": 0, "reproj_px": 0.0}]
     kf = 0
     while kf < T - 1:
-        corners = cv2.goodFeaturesToTrack(pyr[kf], tc.aux_points, 0.01, tc.aux_min_distance)
-        if corners is None:
-            break
-        uv0 = (corners.reshape(-1, 2) + 0.5) * s - 0.5  # low-res pixel centres -> full-res pixels
-        uv0 = uv0.astype(np.float32)
-        z = geo.sample_depth(clip.depth[kf], uv0, c.depth_edge_tol)
-        has = valid_depth(z, c)
-        uv0, z = uv0[has], z[has]
-        obj = geo.transform(geo.invert(poses[kf]), geo.lift(uv0.astype(np.float64), z, K))
-        # Short tracks need no re-anchoring; RANSAC removes what the forward-backward check misses.
-        uv, vis = lk.track_range(pyr, kf, min(T, kf + c.keyframe_every + 1), (uv0 + 0.5) / s - 0.5, ref_refine=False)
-        uv = (uv + 0.5) * s - 0.5
+        end = min(T, kf + c.keyframe_every + 1)
+        if (kf, end) not in cache:
+            corners = cv2.goodFeaturesToTrack(pyr[kf], tc.aux_points, 0.01, tc.aux_min_distance)
+            if corners is None:
+                break
+            uv0 = ((corners.reshape(-1, 2) + 0.5) * s - 0.5).astype(np.float32)  # low-res -> full-res pixels
+            # Short tracks need no re-anchoring; RANSAC removes what the forward-backward check misses.
+            uv, vis = lk.track_range(pyr, kf, end, (uv0 + 0.5) / s - 0.5, ref_refine=False)
+            cache[(kf, end)] = (uv0, (uv + 0.5) * s - 0.5, vis)
+        uv0, uv, vis = cache[(kf, end)]
+        p = lift_points(clip.depth[kf], uv0, K, c, motion, kf)
+        has = valid_depth(p[:, 2], c)
+        obj = geo.transform(geo.invert(poses[kf]), p)
         nxt = kf
         for j in range(1, uv.shape[0]):
             t = kf + j
-            m = vis[j]
-            o, p = obj[m], uv[j, m].astype(np.float64)
+            m = vis[j] & has
+            o, px = obj[m], observed(t, uv[j, m])
             if a_ok is not None:
                 o = np.concatenate([o, a_obj[a_ok[t]]])
-                p = np.concatenate([p, a_uv[t, a_ok[t]]])
-            pose, st = register_to_reference(o, p, K, c)
+                px = np.concatenate([px, observed(t, a_uv[t, a_ok[t]])])
+            pose, st = register_to_reference(o, px, K, c)
             stats.append(st)
             if pose is None or st["reproj_px"] is None or st["reproj_px"] > c.max_reproj_px:
                 break
@@ -142,7 +180,10 @@ class SensorBackend:
         base = dict(K=K, depth_source="sensor", pose_source="sensor-pnp", scale="metric")
         if clip.depth is None or K is None:
             return Cameras(ok=False, reason="no depth or intrinsics for this chunk", **base)
-        poses, per_frame = keyframe_poses(clip, K, self.cfg, anchor=tracks)
+        poses, per_frame = keyframe_poses(clip, K, self.cfg, anchor=tracks, cache=(cache := {}))
+        motion = self.motion(clip, poses)
+        if motion is not None:  # a second pass with the timing corrections the first pass measured
+            poses, per_frame = keyframe_poses(clip, K, self.cfg, anchor=tracks, motion=motion, cache=cache)
         good = np.all(np.isfinite(poses.reshape(T, -1)), axis=1)
         reproj = [s["reproj_px"] for s in per_frame[1:] if s["reproj_px"] is not None]
         inl_frac = [s["inliers"] / s["points"] for s in per_frame[1:] if s["points"]]
@@ -163,4 +204,30 @@ class SensorBackend:
             )
         # The few frames without a reliable pose keep NaN poses: their points become invalid.
         quality["pose_failed_frames"] = int((~good).sum())
-        return Cameras(ok=True, cam_from_ref=poses, depth=clip.depth, quality=quality, **base)
+        extra = {}
+        if motion is not None:
+            motion = self.motion(clip, poses) or motion
+            extra = dict(point_depth=self.point_depth(clip, tracks, K, motion),
+                         row_rotvec=motion.w * motion.readout_s / 2)
+            quality["depth_dt_ms_median"] = float(1000 * np.median(np.abs(motion.depth_dt)))
+        return Cameras(ok=True, cam_from_ref=poses, depth=clip.depth, quality=quality, **base, **extra)
+
+    def motion(self, clip: Clip, poses: np.ndarray) -> Motion | None:
+        """The velocities the timing corrections need, from ``poses``; None when none applies."""
+        c = self.cfg.camera
+        tc, td = _timing.frame_times(clip)
+        dt = (td - tc) if c.depth_timing else np.zeros(len(tc))
+        if c.rolling_shutter_s == 0 and not np.any(dt):
+            return None
+        w, v = _timing.velocities(poses, tc)
+        return Motion(w=w, v=v, depth_dt=dt, readout_s=c.rolling_shutter_s)
+
+    def point_depth(self, clip: Clip, tracks: Tracks, K: np.ndarray, motion: Motion) -> np.ndarray:
+        """Depth (T, N) of the grid tracks along their colour rays, read at each depth image's time."""
+        c = self.cfg.camera
+        z = np.full(tracks.vis.shape, np.nan)
+        for t in range(len(z)):
+            m = tracks.vis[t]
+            z[t, m] = _timing.depth_at_colour(clip.depth[t], tracks.uv[t, m], K, motion.depth_pose(t),
+                                              c.depth_edge_tol)
+        return z

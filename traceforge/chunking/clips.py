@@ -23,6 +23,9 @@ def _clip(chunk: Chunk, frames: list[Frame], fps: float) -> Clip:
         depth=depth,
         indices=np.array([f.index for f in frames]),
         fps=fps,
+        times=np.array([f.time for f in frames], dtype=np.float64),
+        depth_times=None if depth is None else np.array(
+            [f.time if f.depth_time is None else f.depth_time for f in frames], dtype=np.float64),
     )
 
 

@@ -4,7 +4,8 @@ Each rgb frame is paired with the depth image nearest in time; rgb frames with n
 ``MAX_DT`` (0.02 s) are dropped and counted in ``info.extra['dropped_unmatched']``. Depth PNGs are
 uint16 at 5000 per metre (0 = invalid). Intrinsics come from ``calibration.txt`` (one line
 ``fx fy cx cy``, optionally followed by OpenCV distortion coefficients) or the sidecar. The fps is
-the inverse median rgb timestamp step. ``info.extra['timestamps']`` holds the absolute rgb
+the inverse median rgb timestamp step. Each frame keeps its depth image's own time
+(``Frame.depth_time``): the pair is up to ``MAX_DT`` apart. ``info.extra['timestamps']`` holds the absolute rgb
 timestamps (seconds) of the frames ``frames()`` yields, so they can be matched to
 ``groundtruth.txt`` (read with :func:`read_tum_groundtruth`; the reader itself does not use it).
 No undistortion happens here.
@@ -129,6 +130,8 @@ class TumSource(BaseSource):
         self._depth = [folder / depth_files[match[i]] for i in keep]
         ts = rgb_ts[keep]
         self._t = ts - ts[0]
+        # Each depth image keeps its own time: Kinect colour and depth are not simultaneous.
+        self._td = depth_ts[match[keep]] - ts[0]
         first = read_rgb(self._rgb[0])
         h, w = first.shape[:2]
         fps, fps_assumed = fps_from_stamps(ts, DEFAULT_FPS)
@@ -157,7 +160,8 @@ class TumSource(BaseSource):
                 raise InputError(pr, f"rgb {rgb.shape[1::-1]} / depth {raw.shape[::-1]} differ "
                                      f"from the first frame's size {size[::-1]}")
             depth = raw.astype(np.float32) / np.float32(DEPTH_SCALE)
-            yield Frame(index=i, time=float(self._t[i]), rgb=rgb, depth=depth)
+            yield Frame(index=i, time=float(self._t[i]), rgb=rgb, depth=depth,
+                        depth_time=float(self._td[i]))
 
 
 def open_tum(folder: Path) -> TumSource:
