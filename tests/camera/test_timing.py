@@ -1,0 +1,62 @@
+"""Closed-form checks of the rolling-shutter and depth-timing corrections (camera/_timing.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from traceforge import geometry as geo
+from traceforge.camera import _timing
+
+K = geo.intrinsics(500.0, 500.0, 319.5, 239.5)
+H = 480
+
+
+def test_unroll_pixels_recovers_the_global_shutter_view():
+    # Points seen by a camera turning at 3 rad/s (about 170 deg/s) with a 30 ms readout: each row
+    # is exposed at its own pose. Un-rolling must give the middle row's (global-shutter) pixels.
+    rng = np.random.default_rng(0)
+    p = np.c_[rng.uniform(-1, 1, (200, 2)), rng.uniform(1.5, 3.0, 200)]
+    w = np.array([0.4, 3.0, -0.5])
+    tau = 0.03
+    seen = geo.project(p, K)[:, :2]
+    for _ in range(20):  # the row a point lands on depends on the pose it is seen at: fixed point
+        s = _timing.row_offsets(seen[:, 1], H, tau)
+        seen = geo.project(geo.rotate(w[None] * s[:, None], p), K)[:, :2]
+    shift = np.linalg.norm(seen - geo.project(p, K)[:, :2], axis=1)
+    assert np.median(shift) > 5  # the effect is large at this speed
+    fixed = _timing.unroll_pixels(seen, w, K, H, tau)
+    np.testing.assert_allclose(fixed, geo.project(p, K)[:, :2], atol=1e-6)
+
+
+def test_depth_at_colour_follows_the_motion_between_colour_and_depth():
+    # A slanted plane; the depth image is taken 10 ms after the colour image, the camera turning at
+    # 3 rad/s and moving 0.3 m/s. Read naively at the colour pixel, depth is off by centimetres.
+    n, d = np.array([0.3, -0.2, 1.0]) / np.linalg.norm([0.3, -0.2, 1.0]), 2.0
+    motion = _timing.depth_motion(np.array([0.2, 3.0, 0.1]), np.array([0.3, 0.0, 0.0]), 0.01)
+    vv, uu = np.mgrid[0:H, 0:640]
+    rays_d = geo.lift(np.stack([uu, vv], -1).reshape(-1, 2).astype(float), np.ones(H * 640), K)
+    # The plane in the depth camera's frame: n_d . q = d_d.
+    R, t = motion[:3, :3], motion[:3, 3]
+    n_d = R @ n
+    d_d = d + n_d @ t
+    depth = (d_d / (rays_d @ n_d)).reshape(H, 640).astype(np.float32)
+    uv = np.array([[100.0, 80.0], [320.0, 240.0], [500.0, 400.0], [250.0, 350.0]])
+    rays_c = geo.lift(uv, np.ones(len(uv)), K)
+    truth = d / (rays_c @ n)
+    got = _timing.depth_at_colour(depth, uv, K, motion, edge_tol=0.05)
+    np.testing.assert_allclose(got, truth, rtol=2e-4)
+    naive = geo.sample_depth(depth, uv)
+    assert np.max(np.abs(naive - truth)) > 0.02
+
+
+def test_velocities_from_poses():
+    times = np.array([0.0, 0.03, 0.07, 0.10])
+    w, v = np.array([0.5, -1.0, 2.0]), np.array([0.1, 0.0, -0.2])
+    poses = np.stack([geo.se3(geo.rotation_from_rotvec(w * s), v * s) for s in times])
+    poses[:, :3, 3] = v * times[:, None]  # pure velocities: translation as accumulated in the camera
+    got_w, _ = _timing.velocities(poses, times)
+    np.testing.assert_allclose(got_w, np.tile(w, (4, 1)), rtol=1e-6)
+    poses[2] = np.nan  # a frame without a pose: its neighbours fall back to one-sided differences,
+    got_w, _ = _timing.velocities(poses, times)  # it takes the difference across itself; the last
+    np.testing.assert_allclose(got_w[:3], np.tile(w, (3, 1)), rtol=1e-6)  # frame has no pair left
+    assert np.all(got_w[3] == 0)
