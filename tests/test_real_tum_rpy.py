@@ -51,28 +51,28 @@ def test_rpy_poses_with_rolling_shutter_and_depth_timing(rpy):
     m, scores = rpy(rolling_shutter_s=0.03)
     print("\n".join(s.line() for s in scores))
     s = summary(scores)
-    assert m["n_chunks"] == 4
-    # Measured: 0.48 deg, 1.16 cm over chunks 0, 1, 3 (0.41 / 0.81 / 0.38 deg; 0.9 / 3.2 / 1.0 cm);
-    # before this change 1.32 deg, 4.0 cm. Must-hold 0.8 deg / 1.5 cm: holds. Goal 0.5 deg / 1 cm:
-    # rotation reached, translation not (1.16 cm).
-    assert s["rot_deg"] <= 0.6 and s["trans_m"] <= 0.015, s
-    # Every chunk 3D does NOT hold: frames 96-143 turn at up to 5.8 deg a frame (frames 112-117)
-    # and the blurred frames there lose all but ~13 tracked corners: "camera pose unreliable in 29
-    # of 48 frames". The other three must be 3D.
-    assert s["n_3d"] >= 3
-    assert [x.mode for x in scores if x.frames[0] != 96] == ["3d"] * 3, [x.line() for x in scores]
+    # Every chunk 3D. Frames 112-117 are blurred (5.8 deg a frame): one frame there is registered
+    # from depth alone (camera.depth_fallback_mm); before, that chunk was 2D ("camera pose
+    # unreliable in 29 of 48 frames").
+    assert m["n_chunks"] == 4 and s["n_3d"] == 4, [x.line() for x in scores]
     for x in scores:
-        if x.mode == "3d":
-            assert np.isfinite(x.rot_deg).mean() >= 0.9
-    # Stillness, measured: medians 1.47 / 1.67 / 0.71 %, 90th percentiles 5.7 / 6.3 / 2.3 % (before:
-    # 1.87 / 2.75 / 0.62 % and 6.0 / 7.9 / 2.4 %). Must-hold (1% / 4%) NOT reached on chunks 0 and 1.
-    assert s["still_median_max"] <= 0.02 and s["still_p90_max"] <= 0.07, s
+        assert np.isfinite(x.rot_deg).mean() >= 0.9
+    # Measured: 0.60 deg, 1.28 cm over all frames (chunks 0.41 / 0.81 / 1.13 / 0.38 deg; 0.9 / 3.2 /
+    # 1.8 / 1.0 cm); before this work 1.32 deg, 4.0 cm with chunk 2 in 2D. Must-hold (0.8 deg,
+    # 1.5 cm) holds; the goal (0.5 deg, 1 cm) is not reached.
+    assert s["rot_deg"] <= 0.7 and s["trans_m"] <= 0.015, s
+    # Stillness, measured: medians 1.47 / 1.67 / 1.34 / 0.71 %, 90th percentiles 5.7 / 6.3 / 6.9 /
+    # 2.3 % (before: 1.87 / 2.75 / - / 0.62 % and 6.0 / 7.9 / - / 2.4 %). The must-hold (1% / 4%)
+    # is NOT reached. The drift is along the rays (depth), not across them, and the same tracks
+    # lifted with the ground-truth poses drift as much (medians 2.0 / 2.3 / 1.4 / 0.7 %): it is
+    # the grid tracks and the depth read at them, not the poses.
+    assert s["still_median_max"] <= 0.02 and s["still_p90_max"] <= 0.075, s
 
 
 def test_rpy_rolling_shutter_is_what_buys_the_accuracy(rpy):
     """The same run as a global-shutter camera (the default) is measurably worse: the correction is
-    not a no-op. Measured without it: 1.28 deg, 3.7 cm (depth timing alone: 1.32 -> 1.28 deg)."""
+    not a no-op. Measured without it: 1.65 deg, 4.9 cm, every chunk 3D."""
     _, scores = rpy()
     s = summary(scores)
-    assert s["n_3d"] >= 3
-    assert s["rot_deg"] >= 1.0 and s["trans_m"] >= 0.025, s
+    assert s["n_3d"] == 4
+    assert s["rot_deg"] >= 1.2 and s["trans_m"] >= 0.03, s

@@ -174,6 +174,9 @@ class PoseConfig:
     """Fraction of a chunk's frames that need a reliable pose for the chunk to be 3D."""
     min_depth_fill: float = 0.3
     """Fraction of grid points with valid depth in the reference frame needed for 3D."""
+    depth_fallback_mm: float = 6.0
+    """A frame PnP cannot register (blur, fast turns) is registered by depth-only ICP against the
+    previous frame when that leaves at most this median point-to-plane residual, millimetres (0 = off)."""
     rolling_shutter_s: float = 0.0
     """Rolling-shutter readout time of the colour camera, first row to last, seconds (0 = global
     shutter). When set, the sensor backend rotates each observation to its frame's middle-row pose

@@ -3,7 +3,12 @@
 Each frame is registered to the latest keyframe's 3D points, which are already in the reference
 camera's frame, so error grows only per keyframe hop, not per frame as in chained frame-to-frame
 odometry, while tracks stay short enough not to drift. RANSAC rejects points on moving objects;
-Levenberg-Marquardt refines on the inliers.
+Levenberg-Marquardt refines on the inliers. A frame no keyframe can register (motion blur) is
+registered from its depth alone (ICP against the previous frame), so the chain goes on.
+
+When the colour camera has a rolling shutter (``camera.rolling_shutter_s``) or the depth images
+carry their own time stamps (TUM), a second pass corrects both with the velocities of the first
+pass's poses (:mod:`._timing`), reusing its tracks.
 """
 
 from __future__ import annotations
@@ -153,10 +158,38 @@ def keyframe_poses(clip: Clip, K: np.ndarray, cfg: Config, anchor: Tracks | None
             nxt = t
             if st["inliers"] < c.keyframe_min_tracked:
                 break
-        if nxt == kf:  # could not register the next frame from this keyframe: give up on the rest
-            break
+        if nxt == kf:  # the next frame failed (blur, a fast turn): register it from depth alone
+            nxt = _depth_fallback(clip, kf, poses, K, c, stats)
+            if nxt is None:
+                break
         kf = nxt
     return poses, stats
+
+
+def _depth_fallback(clip: Clip, kf: int, poses: np.ndarray, K: np.ndarray, c, stats: list[dict]) -> int | None:
+    """Register frame ``kf + 1`` by point-to-plane ICP of its depth against ``kf``'s, started at
+    constant angular and linear velocity. Motion blur smears colour corners but hardly the depth, so
+    this carries the chain through a few blurred frames until corners track again. Returns the frame
+    or None when ICP does not fit."""
+    from ._depth_icp import icp_step
+
+    t = kf + 1
+    if c.depth_fallback_mm <= 0 or t >= len(poses):
+        return None
+    guess = np.eye(4)
+    if kf > 0 and np.all(np.isfinite(poses[kf - 1])):
+        tc, _ = _timing.frame_times(clip)
+        step = poses[kf] @ geo.invert(poses[kf - 1])
+        w = geo.rotvec(step[:3, :3]) * (tc[t] - tc[kf]) / (tc[kf] - tc[kf - 1])
+        guess = geo.se3(geo.rotation_from_rotvec(w), step[:3, 3] * (tc[t] - tc[kf]) / (tc[kf] - tc[kf - 1]))
+    t_from_kf, _, resid = icp_step(clip.depth[kf], clip.depth[t], K, init=guess)
+    ok = bool(np.isfinite(resid) and 1000 * resid <= c.depth_fallback_mm)
+    stats.append({"points": 0, "inliers": 0, "reproj_px": None, "icp_mm": 1000 * resid, "icp": ok})
+    if not ok:
+        return None
+    poses[t] = t_from_kf @ poses[kf]
+    log.debug("frame %d: registered by depth ICP (%.1f mm)", t, 1000 * resid)
+    return t
 
 
 @CAMERAS.register("sensor", auto_priority=10)
@@ -193,7 +226,8 @@ class SensorBackend:
             "pose_good_frames": float(good.mean()),
             "pose_reproj_px_median": float(np.median(reproj)) if reproj else None,
             "pose_inlier_frac_median": float(np.median(inl_frac)) if inl_frac else None,
-            "pose_inliers_min": int(min(s["inliers"] for s in per_frame[1:])),
+            "pose_inliers_min": int(min((s["inliers"] for s in per_frame[1:] if "icp_mm" not in s), default=0)),
+            "pose_depth_icp_frames": sum(bool(s.get("icp")) for s in per_frame),
         }
         if good.mean() < c.min_good_frames:
             return Cameras(
