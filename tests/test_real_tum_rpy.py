@@ -16,6 +16,8 @@ it), so it is tuned to this recording's ground truth, as the hand-eye correction
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -24,13 +26,12 @@ from traceforge.evaluate import read_pose_file, score_chunks, summary
 from traceforge.pipeline import process_input
 
 pytestmark = pytest.mark.real
+FOLDER = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real" / "tum_fr1_rpy"
 
 
 @pytest.fixture(scope="module")
 def rpy(tmp_path_factory):
-    from conftest import SHARED
-
-    folder = SHARED / "real" / "tum_fr1_rpy"
+    folder = FOLDER
     if not folder.is_dir():
         pytest.skip(f"real clips not available: {folder} is absent (they live beside the checkout)")
 
