@@ -62,12 +62,13 @@ def test_rpy_poses_with_rolling_shutter_and_depth_timing(rpy):
     # 1.8 / 1.0 cm); before this work 1.32 deg, 4.0 cm with chunk 2 in 2D. Must-hold (0.8 deg,
     # 1.5 cm) holds; the goal (0.5 deg, 1 cm) is not reached.
     assert s["rot_deg"] <= 0.7 and s["trans_m"] <= 0.015, s
-    # Stillness, measured: medians 1.47 / 1.67 / 1.34 / 0.71 %, 90th percentiles 5.7 / 6.3 / 6.9 /
-    # 2.3 % (before: 1.87 / 2.75 / - / 0.62 % and 6.0 / 7.9 / - / 2.4 %). The must-hold (1% / 4%)
-    # is NOT reached. The drift is along the rays (depth), not across them, and the same tracks
-    # lifted with the ground-truth poses drift as much (medians 2.0 / 2.3 / 1.4 / 0.7 %): it is
-    # the grid tracks and the depth read at them, not the poses.
-    assert s["still_median_max"] <= 0.02 and s["still_p90_max"] <= 0.075, s
+    # Stillness, measured: medians 1.44 / 1.57 / 1.12 / 0.67 %, 90th percentiles 3.2 / 5.2 / 5.8 /
+    # 2.0 % (before this work: 1.87 / 2.75 / - / 0.62 % and 6.0 / 7.9 / - / 2.4 %; with the poses of
+    # this work but depth read at depth edges: 1.47 / 1.67 / 1.34 / 0.71 % and 5.7 / 6.3 / 6.9 / 2.3 %).
+    # The must-hold (1% / 4%) is NOT reached. The drift is along the rays (depth), not across them,
+    # and the same tracks lifted with the ground-truth poses drift as much: it is the grid tracks
+    # and the depth read at them, not the poses.
+    assert s["still_median_max"] <= 0.018 and s["still_p90_max"] <= 0.065, s
 
 
 def test_rpy_rolling_shutter_is_what_buys_the_accuracy(rpy):

@@ -177,6 +177,10 @@ class PoseConfig:
     depth_fallback_mm: float = 6.0
     """A frame PnP cannot register (blur, fast turns) is registered by depth-only ICP against the
     previous frame when that leaves at most this median point-to-plane residual, millimetres (0 = off)."""
+    depth_edge_margin_px: int = 3
+    """The sensor backend gives no depth to a trace point within this many pixels of a depth edge or
+    hole (the point stays 2D in that frame): colour and depth are registered only to a few pixels,
+    so depth read there may be the other surface's. 0 = off."""
     rolling_shutter_s: float = 0.0
     """Rolling-shutter readout time of the colour camera, first row to last, seconds (0 = global
     shutter). When set, the sensor backend rotates each observation to its frame's middle-row pose

@@ -18,6 +18,7 @@ first pass without these corrections feeds a second pass with them.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from .. import geometry as geo
@@ -73,23 +74,40 @@ def unroll_pixels(uv: np.ndarray, w: np.ndarray, K: np.ndarray, height: int, rea
 
 
 def depth_at_colour(depth: np.ndarray, uv: np.ndarray, K: np.ndarray, depth_from_colour: np.ndarray | None,
-                    edge_tol: float, iters: int = 3) -> np.ndarray:
+                    edge_tol: float, iters: int = 3, unsure: np.ndarray | None = None) -> np.ndarray:
     """Depth along the colour camera's rays through pixels ``uv`` (N, 2), read from a depth image
-    taken from the pose ``depth_from_colour @ colour`` (None: the same pose). NaN where unknown.
+    taken from the pose ``depth_from_colour @ colour`` (None: the same pose). NaN where unknown, and
+    where the (H, W) bool image ``unsure`` is set at the depth pixel read.
 
     Fixed point: guess the depth, map the colour point into the depth camera, read the depth image
     there, and take the colour depth that puts the point on that surface.
     """
     z = geo.sample_depth(depth, uv, edge_tol)
-    if depth_from_colour is None:
-        return z
-    R, t = depth_from_colour[:3, :3], depth_from_colour[:3, 3]
-    ray = geo.lift(uv.astype(np.float64), np.ones(len(uv)), K) @ R.T  # colour ray in the depth camera
-    for _ in range(iters):
-        q = ray * z[:, None] + t
-        zd = geo.sample_depth(depth, geo.project(q, K)[:, :2], edge_tol)
-        z = (zd - t[2]) / ray[:, 2]
+    at = uv
+    if depth_from_colour is not None:
+        R, t = depth_from_colour[:3, :3], depth_from_colour[:3, 3]
+        ray = geo.lift(uv.astype(np.float64), np.ones(len(uv)), K) @ R.T  # colour ray in the depth camera
+        for _ in range(iters):
+            at = geo.project(ray * z[:, None] + t, K)[:, :2]
+            z = (geo.sample_depth(depth, at, edge_tol) - t[2]) / ray[:, 2]
+    if unsure is not None:
+        H, W = unsure.shape
+        ok = np.all(np.isfinite(at), axis=1)
+        u = np.clip(np.rint(np.nan_to_num(at[:, 0])).astype(int), 0, W - 1)
+        v = np.clip(np.rint(np.nan_to_num(at[:, 1])).astype(int), 0, H - 1)
+        z = np.where(ok & ~unsure[v, u], z, np.nan)
     return z
+
+
+def near_depth_edges(depth: np.ndarray, margin_px: int, tol: float) -> np.ndarray:
+    """(H, W) bool: pixels within ``margin_px`` of a depth discontinuity (relative spread above
+    ``tol``) or of a hole. Colour and depth are registered only to a few pixels (calibration, timing,
+    rolling shutter), so depth read there may belong to the other surface."""
+    k = np.ones((2 * margin_px + 1,) * 2, np.uint8)
+    d = depth.astype(np.float32)
+    hi = cv2.dilate(d, k)
+    lo = cv2.erode(np.where(d > 0, d, np.float32(1e9)), k)  # holes (0) count as a far surface
+    return hi > lo * np.float32(1 + tol)
 
 
 def depth_motion(w: np.ndarray, v: np.ndarray, dt: float) -> np.ndarray | None:

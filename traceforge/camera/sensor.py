@@ -241,9 +241,10 @@ class SensorBackend:
         extra = {}
         if motion is not None:
             motion = self.motion(clip, poses) or motion
-            extra = dict(point_depth=self.point_depth(clip, tracks, K, motion),
-                         row_rotvec=motion.w * motion.readout_s / 2)
+            extra["row_rotvec"] = motion.w * motion.readout_s / 2
             quality["depth_dt_ms_median"] = float(1000 * np.median(np.abs(motion.depth_dt)))
+        if motion is not None or c.depth_edge_margin_px > 0:
+            extra["point_depth"] = self.point_depth(clip, tracks, K, motion)
         return Cameras(ok=True, cam_from_ref=poses, depth=clip.depth, quality=quality, **base, **extra)
 
     def motion(self, clip: Clip, poses: np.ndarray) -> Motion | None:
@@ -256,12 +257,16 @@ class SensorBackend:
         w, v = _timing.velocities(poses, tc)
         return Motion(w=w, v=v, depth_dt=dt, readout_s=c.rolling_shutter_s)
 
-    def point_depth(self, clip: Clip, tracks: Tracks, K: np.ndarray, motion: Motion) -> np.ndarray:
-        """Depth (T, N) of the grid tracks along their colour rays, read at each depth image's time."""
+    def point_depth(self, clip: Clip, tracks: Tracks, K: np.ndarray, motion: Motion | None) -> np.ndarray:
+        """Depth (T, N) of the grid tracks along their colour rays, read at each depth image's time;
+        NaN near depth edges (``camera.depth_edge_margin_px``)."""
         c = self.cfg.camera
         z = np.full(tracks.vis.shape, np.nan)
         for t in range(len(z)):
             m = tracks.vis[t]
-            z[t, m] = _timing.depth_at_colour(clip.depth[t], tracks.uv[t, m], K, motion.depth_pose(t),
-                                              c.depth_edge_tol)
+            unsure = (_timing.near_depth_edges(clip.depth[t], c.depth_edge_margin_px, c.depth_edge_tol)
+                      if c.depth_edge_margin_px > 0 else None)
+            z[t, m] = _timing.depth_at_colour(clip.depth[t], tracks.uv[t, m], K,
+                                              motion.depth_pose(t) if motion else None,
+                                              c.depth_edge_tol, unsure=unsure)
         return z
