@@ -75,12 +75,12 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("folder", nargs="?", type=Path, default=DEFAULT)
     ap.add_argument("--rolling-shutter", type=float, default=0.03,
-                    help="colour readout time, seconds (Kinect v1: about 0.03; 0 = global shutter)")
+                    help="colour and depth readout time, seconds (Kinect v1: about 0.03; 0 = global shutter)")
     args = ap.parse_args()
     _, gt = read_pose_file(args.folder / "groundtruth_per_frame_corrected.txt")
     cfg = Config()
     cfg.pose, cfg.chunk.method, cfg.chunk.window = "sensor", "fixed", WINDOW
-    cfg.camera.rolling_shutter_s = args.rolling_shutter
+    cfg.camera.rolling_shutter_s = cfg.camera.depth_rolling_shutter_s = args.rolling_shutter
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         m = process_input(args.folder, Path(tmp), "bench", cfg)

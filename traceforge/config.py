@@ -185,6 +185,9 @@ class PoseConfig:
     """Rolling-shutter readout time of the colour camera, first row to last, seconds (0 = global
     shutter). When set, the sensor backend rotates each observation to its frame's middle-row pose
     with the angular velocity of its own first pass, and the lift does the same."""
+    depth_rolling_shutter_s: float = 0.0
+    """Rolling-shutter readout time of the depth camera, seconds (0 = global shutter): depth row v
+    is taken as seen at its own time when colour rays are looked up in it."""
     depth_timing: bool = True
     """Read depth at the depth image's own time stamp when it differs from the colour's (TUM): the
     sensor backend maps each colour ray through the camera motion between the two, interpolated

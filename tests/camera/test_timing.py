@@ -32,7 +32,8 @@ def test_depth_at_colour_follows_the_motion_between_colour_and_depth():
     # A slanted plane; the depth image is taken 10 ms after the colour image, the camera turning at
     # 3 rad/s and moving 0.3 m/s. Read naively at the colour pixel, depth is off by centimetres.
     n, d = np.array([0.3, -0.2, 1.0]) / np.linalg.norm([0.3, -0.2, 1.0]), 2.0
-    motion = _timing.depth_motion(np.array([0.2, 3.0, 0.1]), np.array([0.3, 0.0, 0.0]), 0.01)
+    w, vel, dt = np.array([0.2, 3.0, 0.1]), np.array([0.3, 0.0, 0.0]), 0.01
+    motion = geo.se3(geo.rotation_from_rotvec(w * dt), vel * dt)  # depth_cam_from_colour_cam
     vv, uu = np.mgrid[0:H, 0:640]
     rays_d = geo.lift(np.stack([uu, vv], -1).reshape(-1, 2).astype(float), np.ones(H * 640), K)
     # The plane in the depth camera's frame: n_d . q = d_d.
@@ -43,7 +44,7 @@ def test_depth_at_colour_follows_the_motion_between_colour_and_depth():
     uv = np.array([[100.0, 80.0], [320.0, 240.0], [500.0, 400.0], [250.0, 350.0]])
     rays_c = geo.lift(uv, np.ones(len(uv)), K)
     truth = d / (rays_c @ n)
-    got = _timing.depth_at_colour(depth, uv, K, motion, edge_tol=0.05)
+    got = _timing.depth_at_colour(depth, uv, K, 0.05, w, vel, dt)
     np.testing.assert_allclose(got, truth, rtol=2e-4)
     naive = geo.sample_depth(depth, uv)
     assert np.max(np.abs(naive - truth)) > 0.02
@@ -60,3 +61,15 @@ def test_velocities_from_poses():
     got_w, _ = _timing.velocities(poses, times)  # it takes the difference across itself; the last
     np.testing.assert_allclose(got_w[:3], np.tile(w, (3, 1)), rtol=1e-6)  # frame has no pair left
     assert np.all(got_w[3] == 0)
+
+
+def test_near_depth_edges_marks_a_margin_around_steps_and_holes():
+    depth = np.full((40, 60), 2.0, np.float32)
+    depth[:, 30:] = 1.0  # a step at column 30
+    depth[5:8, 5:8] = 0.0  # a hole
+    unsure = _timing.near_depth_edges(depth, margin_px=3, tol=0.05)
+    assert unsure[20, 27:33].all() and not unsure[20, 26] and not unsure[20, 33]
+    assert unsure[6, 2] and unsure[6, 10] and not unsure[6, 11]
+    assert not unsure[30, 15] and not unsure[30, 45]  # flat surfaces
+    tilted = np.tile(np.linspace(1.0, 1.2, 60, dtype=np.float32), (40, 1))  # a slope is not an edge
+    assert not _timing.near_depth_edges(tilted, 3, 0.05).any()

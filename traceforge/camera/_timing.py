@@ -8,9 +8,10 @@ of consumer RGB-D sensors are that large:
   camera point seen at row v is ``exp([w] s_v) p_mid`` for angular velocity ``w`` (camera frame), so
   rotating an observed ray by ``-w s_v`` gives what a global-shutter camera at the middle row's time
   would have seen. (The translation during readout, millimetres, is ignored.)
-* **Unsynchronised depth.** A depth image taken ``dt`` seconds after its colour image was seen from
-  the pose ``exp([w] dt) cam_from_ref + v dt``; its pixel for a colour pixel is found by mapping the
-  colour ray through that motion (:func:`depth_at_colour`).
+* **Unsynchronised depth.** A depth image taken ``dt`` seconds after a colour ray was seen is seen
+  from the pose ``exp([w] dt) cam + v dt``; its pixel for a colour pixel is found by mapping the
+  colour ray through that motion (:func:`depth_at_colour`). With a rolling-shutter colour camera
+  ``dt`` differs per row (the depth time minus the row's time).
 
 The velocities come from the backend's own poses (finite differences over the frame times), so a
 first pass without these corrections feeds a second pass with them.
@@ -73,23 +74,32 @@ def unroll_pixels(uv: np.ndarray, w: np.ndarray, K: np.ndarray, height: int, rea
     return geo.project(unroll_points(rays, uv[:, 1], w, height, readout_s), K)[:, :2]
 
 
-def depth_at_colour(depth: np.ndarray, uv: np.ndarray, K: np.ndarray, depth_from_colour: np.ndarray | None,
-                    edge_tol: float, iters: int = 3, unsure: np.ndarray | None = None) -> np.ndarray:
+def depth_at_colour(depth: np.ndarray, uv: np.ndarray, K: np.ndarray, edge_tol: float,
+                    w: np.ndarray | None = None, vel: np.ndarray | None = None, dt: np.ndarray | float = 0.0,
+                    depth_readout_s: float = 0.0, iters: int = 3, unsure: np.ndarray | None = None
+                    ) -> np.ndarray:
     """Depth along the colour camera's rays through pixels ``uv`` (N, 2), read from a depth image
-    taken from the pose ``depth_from_colour @ colour`` (None: the same pose). NaN where unknown, and
-    where the (H, W) bool image ``unsure`` is set at the depth pixel read.
+    seen ``dt`` seconds (per point, or one value) after each ray, the camera moving at angular
+    velocity ``w`` and velocity ``vel`` (camera frame); a rolling-shutter depth camera's row v'
+    adds ``row_offsets(v')``. NaN where unknown, and where the (H, W) bool image ``unsure`` is set
+    at the depth pixel read.
 
     Fixed point: guess the depth, map the colour point into the depth camera, read the depth image
     there, and take the colour depth that puts the point on that surface.
     """
     z = geo.sample_depth(depth, uv, edge_tol)
     at = uv
-    if depth_from_colour is not None:
-        R, t = depth_from_colour[:3, :3], depth_from_colour[:3, 3]
-        ray = geo.lift(uv.astype(np.float64), np.ones(len(uv)), K) @ R.T  # colour ray in the depth camera
+    moving = w is not None and (np.any(w) or np.any(vel)) and (np.any(dt) or depth_readout_s)
+    if moving:
+        H = depth.shape[0]
+        ray = geo.lift(uv.astype(np.float64), np.ones(len(uv)), K)
         for _ in range(iters):
-            at = geo.project(ray * z[:, None] + t, K)[:, :2]
-            z = (geo.sample_depth(depth, at, edge_tol) - t[2]) / ray[:, 2]
+            d = np.broadcast_to(np.asarray(dt, np.float64), (len(uv),)) + row_offsets(
+                np.nan_to_num(at[:, 1]), H, depth_readout_s)
+            r = geo.rotate(w[None] * d[:, None], ray)  # the ray in the depth camera
+            tr = vel[None] * d[:, None]
+            at = geo.project(r * z[:, None] + tr, K)[:, :2]
+            z = (geo.sample_depth(depth, at, edge_tol) - tr[:, 2]) / r[:, 2]
     if unsure is not None:
         H, W = unsure.shape
         ok = np.all(np.isfinite(at), axis=1)
@@ -104,15 +114,5 @@ def near_depth_edges(depth: np.ndarray, margin_px: int, tol: float) -> np.ndarra
     ``tol``) or of a hole. Colour and depth are registered only to a few pixels (calibration, timing,
     rolling shutter), so depth read there may belong to the other surface."""
     k = np.ones((2 * margin_px + 1,) * 2, np.uint8)
-    d = depth.astype(np.float32)
-    hi = cv2.dilate(d, k)
-    lo = cv2.erode(np.where(d > 0, d, np.float32(1e9)), k)  # holes (0) count as a far surface
-    return hi > lo * np.float32(1 + tol)
-
-
-def depth_motion(w: np.ndarray, v: np.ndarray, dt: float) -> np.ndarray | None:
-    """``depth_cam_from_colour_cam`` (4, 4) for a depth image ``dt`` seconds after its colour image,
-    at constant velocity; None when there is no offset or no motion."""
-    if dt == 0 or not (np.any(w) or np.any(v)):
-        return None
-    return geo.se3(geo.rotation_from_rotvec(w * dt), v * dt)
+    d = np.where(depth > 0, depth, 1e9).astype(np.float32)  # holes (0) count as a far surface
+    return cv2.dilate(d, k) > cv2.erode(d, k) * np.float32(1 + tol)

@@ -73,8 +73,14 @@ class Motion:
     depth_dt: np.ndarray  # (T,) depth time minus colour time, seconds
     readout_s: float  # rolling-shutter readout time, seconds (0 = global shutter)
 
-    def depth_pose(self, t: int) -> np.ndarray | None:
-        return _timing.depth_motion(self.w[t], self.v[t], float(self.depth_dt[t]))
+    depth_readout_s: float = 0.0  # the depth camera's own rolling-shutter readout, seconds
+
+    def depth_at(self, depth: np.ndarray, uv: np.ndarray, K: np.ndarray, t: int, H: int, c,
+                 unsure: np.ndarray | None = None) -> np.ndarray:
+        """Frame t's depth along the colour rays through ``uv``, each ray seen at its row's time."""
+        dt = self.depth_dt[t] - _timing.row_offsets(uv[:, 1], H, self.readout_s)
+        return _timing.depth_at_colour(depth, uv, K, c.depth_edge_tol, self.w[t], self.v[t], dt,
+                                       self.depth_readout_s, unsure=unsure)
 
 
 def lift_points(depth: np.ndarray, uv: np.ndarray, K: np.ndarray, c, motion: Motion | None, t: int
@@ -84,7 +90,7 @@ def lift_points(depth: np.ndarray, uv: np.ndarray, K: np.ndarray, c, motion: Mot
     if motion is None:
         z = geo.sample_depth(depth, uv, c.depth_edge_tol)
         return geo.lift(uv.astype(np.float64), z, K)
-    z = _timing.depth_at_colour(depth, uv, K, motion.depth_pose(t), c.depth_edge_tol)
+    z = motion.depth_at(depth, uv, K, t, H, c)
     p = geo.lift(uv.astype(np.float64), z, K)
     return _timing.unroll_points(p, uv[:, 1], motion.w[t], H, motion.readout_s)
 
@@ -252,10 +258,11 @@ class SensorBackend:
         c = self.cfg.camera
         tc, td = _timing.frame_times(clip)
         dt = (td - tc) if c.depth_timing else np.zeros(len(tc))
-        if c.rolling_shutter_s == 0 and not np.any(dt):
+        if c.rolling_shutter_s == 0 and c.depth_rolling_shutter_s == 0 and not np.any(dt):
             return None
         w, v = _timing.velocities(poses, tc)
-        return Motion(w=w, v=v, depth_dt=dt, readout_s=c.rolling_shutter_s)
+        return Motion(w=w, v=v, depth_dt=dt, readout_s=c.rolling_shutter_s,
+                      depth_readout_s=c.depth_rolling_shutter_s)
 
     def point_depth(self, clip: Clip, tracks: Tracks, K: np.ndarray, motion: Motion | None) -> np.ndarray:
         """Depth (T, N) of the grid tracks along their colour rays, read at each depth image's time;
@@ -266,7 +273,10 @@ class SensorBackend:
             m = tracks.vis[t]
             unsure = (_timing.near_depth_edges(clip.depth[t], c.depth_edge_margin_px, c.depth_edge_tol)
                       if c.depth_edge_margin_px > 0 else None)
-            z[t, m] = _timing.depth_at_colour(clip.depth[t], tracks.uv[t, m], K,
-                                              motion.depth_pose(t) if motion else None,
-                                              c.depth_edge_tol, unsure=unsure)
+            if motion is None:
+                z[t, m] = _timing.depth_at_colour(clip.depth[t], tracks.uv[t, m], K, c.depth_edge_tol,
+                                                  unsure=unsure)
+            else:
+                z[t, m] = motion.depth_at(clip.depth[t], tracks.uv[t, m], K, t, clip.frames.shape[1], c,
+                                          unsure=unsure)
         return z
