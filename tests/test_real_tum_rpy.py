@@ -60,7 +60,7 @@ def test_rpy_poses_with_rolling_shutter_and_depth_timing(rpy):
     assert m["n_chunks"] == 4 and s["n_3d"] == 4, [x.line() for x in scores]
     for x in scores:
         assert np.isfinite(x.rot_deg).mean() >= 0.9
-    # Measured: 0.60 deg, 1.27 cm over all frames (chunks 0.41 / 0.81 / 1.08 / 0.37 deg; 0.9 / 3.2 /
+    # Measured: 0.60 deg, 1.27 cm over all frames (chunks 0.41 / 0.81 / 1.10 / 0.37 deg; 0.9 / 3.2 /
     # 1.8 / 1.0 cm); before this work 1.32 deg, 4.0 cm with chunk 2 in 2D. Must-hold (0.8 deg,
     # 1.5 cm) holds; the goal (0.5 deg, 1 cm) is not reached.
     assert s["rot_deg"] <= 0.7 and s["trans_m"] <= 0.015, s
