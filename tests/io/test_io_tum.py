@@ -42,6 +42,18 @@ def test_unmatched_rgb_frames_are_dropped(tmp_path, rgb, depth, K):
     assert len(src.info.extra["timestamps"]) == 8
 
 
+def test_depth_keeps_its_own_time(tmp_path, rgb, depth, K):
+    # Kinect colour and depth are up to ~13 ms apart (TUM fr1): each frame keeps its depth's stamp.
+    folder = write_tum(tmp_path / "scene", rgb, depth, K, fps=30)
+    names = [ln.split()[1] for ln in (folder / "depth.txt").read_text().splitlines() if not ln.startswith("#")]
+    offsets = 0.001 * (np.arange(10) % 4) * 4  # 0, 4, 8, 12 ms after the colour
+    (folder / "depth.txt").write_text("".join(
+        f"{TUM_T0 + i / 30 + offsets[i]:.6f} {n}\n" for i, n in enumerate(names)))
+    frames = list(open_source(folder).frames())
+    assert len(frames) == 10
+    np.testing.assert_allclose([f.depth_time - f.time for f in frames], offsets, atol=2e-6)
+
+
 def test_associate_nearest_within_tolerance():
     rgb_t = np.array([0.0, 0.033, 0.066, 0.5])
     depth_t = np.array([0.06, 0.001, 0.04])  # unsorted on purpose

@@ -263,6 +263,11 @@ class McapSource(BaseSource):
             ns = st.sec * 10**9 + st.nanosec if (st.sec or st.nanosec) else msg.log_time
             yield kind, (ns - self._t0_ns) * 1e-9, m
 
+    def _depth_time(self, m) -> float | None:
+        """The depth image's own header time on the colour's clock (None when it has no stamp)."""
+        st = m.header.stamp
+        return (st.sec * 10**9 + st.nanosec - self._t0_ns) * 1e-9 if (st.sec or st.nanosec) else None
+
     def frames(self) -> Iterator[Frame]:
         info = self.info
         tol = 0.02 if info.extra.get("fps_assumed") else 0.5 / info.fps
@@ -280,7 +285,8 @@ class McapSource(BaseSource):
                 if depth is not None and depth.shape != rgb.shape[:2]:
                     depth = None
                 unmatched += int(self._depth is not None and depth is None)
-                yield Frame(index=n, time=float(ts), rgb=rgb, depth=depth)
+                yield Frame(index=n, time=float(ts), rgb=rgb, depth=depth,
+                            depth_time=self._depth_time(dmsg) if depth is not None else None)
                 n += 1
         except _Broken as e:
             if n == 0:
