@@ -65,12 +65,10 @@ def test_rpy_poses_with_rolling_shutter_and_depth_timing(rpy):
     # 1.5 cm) holds; the goal (0.5 deg, 1 cm) is not reached.
     assert s["rot_deg"] <= 0.7 and s["trans_m"] <= 0.015, s
     # Stillness, measured: medians 1.44 / 1.54 / 1.14 / 0.66 %, 90th percentiles 3.8 / 5.0 / 5.3 /
-    # 2.0 % (a global-shutter depth camera: medians 1.22 / 1.32 / 0.91 / 0.77 %, p90 3.9 / 4.5 / 5.4 /
-    # 2.1 %, but 1.53 cm) (before this work: 1.87 / 2.75 / - / 0.62 % and 6.0 / 7.9 / - / 2.4 %; with the poses of
-    # this work but depth read at depth edges: 1.47 / 1.67 / 1.34 / 0.71 % and 5.7 / 6.3 / 6.9 / 2.3 %).
-    # The must-hold (1% / 4%) is NOT reached. The drift is along the rays (depth), not across them,
-    # and the same tracks lifted with the ground-truth poses drift as much: it is the grid tracks
-    # and the depth read at them, not the poses.
+    # 2.0 % (before this work: 1.87 / 2.75 / - / 0.62 % and 6.0 / 7.9 / - / 2.4 %). The must-hold
+    # (1% / 4%) is NOT reached. The drift is along the rays (depth), not across them, and the same
+    # tracks lifted with the ground-truth poses drift as much (medians 1.82 / 2.07 / 1.21 / 0.69 %):
+    # it is the grid tracks and the depth read at them, not the poses.
     assert s["still_median_max"] <= 0.018 and s["still_p90_max"] <= 0.06, s
 
 
