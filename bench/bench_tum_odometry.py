@@ -32,8 +32,9 @@ DEFAULT = REPO.parent / "shared" / "data" / "real" / "tum_fr1_rpy"
 WINDOW = 48
 
 
-def open3d_windows(folder: Path, gt: np.ndarray) -> tuple[list[tuple[float, float]], float]:
-    """Per window (median rotation deg, translation m) of chained open3d odometry; seconds a frame."""
+def open3d_windows(folder: Path, gt: np.ndarray) -> tuple[list[tuple[np.ndarray, np.ndarray]], float, int]:
+    """Per window (rotation deg (T,), translation m (T,)) of chained open3d odometry, seconds a
+    frame, and the number of steps open3d reported as failed (kept as no motion)."""
     import open3d as o3d
 
     src = open_source(folder)
@@ -49,7 +50,7 @@ def open3d_windows(folder: Path, gt: np.ndarray) -> tuple[list[tuple[float, floa
             o3d.geometry.Image(np.ascontiguousarray(f.rgb)), o3d.geometry.Image(f.depth),
             depth_scale=1.0, depth_trunc=4.0, convert_rgb_to_intensity=True)
 
-    out, spent, n = [], 0.0, 0
+    out, spent, n, failed = [], 0.0, 0, 0
     for s in range(0, len(frames) - 7, WINDOW):
         idx = list(range(s, min(s + WINDOW, len(frames))))
         est = [np.eye(4)]
@@ -62,13 +63,14 @@ def open3d_windows(folder: Path, gt: np.ndarray) -> tuple[list[tuple[float, floa
             spent += time.perf_counter() - t0
             n += 1
             # open3d returns the transform that maps source (cur) points into target (prev): prev_from_cur.
-            step = geo.invert(cur_from_prev_inv) if ok else np.full((4, 4), np.nan)
+            failed += not ok
+            step = geo.invert(cur_from_prev_inv) if ok else np.eye(4)
             est.append(step @ est[-1])
             prev = cur
         cfw = geo.invert(gt[idx])
         rot, tr = geo.pose_errors(np.array(est), cfw @ geo.invert(cfw[0]))
-        out.append((float(np.nanmedian(rot)), float(np.nanmedian(tr))))
-    return out, spent / max(n, 1)
+        out.append((rot, tr))
+    return out, spent / max(n, 1), failed
 
 
 def main() -> int:
@@ -87,14 +89,14 @@ def main() -> int:
         ours_s = (time.perf_counter() - t0) / sum(c["frames"][1] - c["frames"][0] for c in m["chunks"])
         scores = score_chunks(Path(tmp) / "bench", gt)
     try:
-        o3d_windows, o3d_s = open3d_windows(args.folder, gt)
+        o3d_windows, o3d_s, o3d_failed = open3d_windows(args.folder, gt)
     except ImportError:
-        o3d_windows, o3d_s = None, None
+        o3d_windows = o3d_s = o3d_failed = None
     print(f"input: {args.folder}, {len(scores)} windows of {WINDOW} frames")
     print(f"{'window':>12} | {'ours rot':>9} {'trans':>8} {'3D':>3} {'still med/p90':>14} | "
           f"{'open3d rot':>10} {'trans':>8}")
     for i, s in enumerate(scores):
-        o = o3d_windows[i] if o3d_windows else (np.nan, np.nan)
+        o = [np.median(a) for a in o3d_windows[i]] if o3d_windows else (np.nan, np.nan)
         d = 100 * np.percentile(s.drift, [50, 90]) if len(s.drift) else (np.nan, np.nan)
         print(f"{str(s.frames):>12} | {np.nanmedian(s.rot_deg) if s.mode == '3d' else np.nan:8.2f}d "
               f"{100 * np.nanmedian(s.trans_m) if s.mode == '3d' else np.nan:6.2f}cm {s.mode:>3} "
@@ -103,10 +105,10 @@ def main() -> int:
     print(f"ours:   median {sm['rot_deg']:.2f} deg, {100 * sm['trans_m']:.2f} cm over the {sm['n_3d']} "
           f"3D windows; {1000 * ours_s:.1f} ms a frame end to end")
     if o3d_windows:
-        r = np.median([o[0] for o in o3d_windows])
-        print(f"open3d: median of windows {r:.2f} deg, "
-              f"{100 * np.median([o[1] for o in o3d_windows]):.2f} cm; {1000 * o3d_s:.1f} ms a frame "
-              f"(odometry only); ratio {o3d_s / ours_s:.1f}x our time")
+        r = np.median(np.concatenate([o[0] for o in o3d_windows]))
+        t = np.median(np.concatenate([o[1] for o in o3d_windows]))
+        print(f"open3d: median {r:.2f} deg, {100 * t:.2f} cm over all windows ({o3d_failed} steps failed); "
+              f"{1000 * o3d_s:.1f} ms a frame (odometry only); {o3d_s / ours_s:.1f}x our time")
     else:
         print("open3d: not installed (pip install -e '.[viz]')")
     return 0
