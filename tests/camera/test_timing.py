@@ -73,3 +73,28 @@ def test_near_depth_edges_marks_a_margin_around_steps_and_holes():
     assert not unsure[30, 15] and not unsure[30, 45]  # flat surfaces
     tilted = np.tile(np.linspace(1.0, 1.2, 60, dtype=np.float32), (40, 1))  # a slope is not an edge
     assert not _timing.near_depth_edges(tilted, 3, 0.05).any()
+
+
+def test_lift_puts_rolling_shutter_rows_at_the_middle_row_pose():
+    # Static points seen by a rolling-shutter camera turning fast: lifted with the frame's
+    # middle-row pose and Cameras.row_rotvec they land on their reference position.
+    from traceforge.lift import to_reference
+    from traceforge.types import Cameras, Tracks
+
+    rng = np.random.default_rng(2)
+    X = np.c_[rng.uniform(-0.8, 0.8, (50, 2)), rng.uniform(1.5, 3.0, 50)]  # reference camera
+    w, tau = np.array([0.5, 2.5, 0.3]), 0.03
+    mid = geo.se3(geo.rotation_from_rotvec(np.array([0.0, 0.1, 0.02])), np.array([0.02, 0.0, 0.01]))
+    p_mid = geo.transform(mid, X)
+    seen = geo.project(p_mid, K)[:, :2]
+    for _ in range(20):  # each point at the pose of the row it lands on
+        s = _timing.row_offsets(seen[:, 1], H, tau)
+        p_row = geo.rotate(w[None] * s[:, None], p_mid)
+        seen = geo.project(p_row, K)[:, :2]
+    tracks = Tracks(uv=np.stack([geo.project(X, K)[:, :2], seen]).astype(np.float32), vis=np.ones((2, 50), bool))
+    z = np.stack([X[:, 2], p_row[:, 2]])
+    cams = Cameras(ok=True, K=K, cam_from_ref=np.stack([np.eye(4), mid]), depth=np.zeros((2, H, 640), np.float32),
+                   row_rotvec=np.stack([np.zeros(3), w * tau / 2]))
+    uvz, valid = to_reference(tracks, z, cams)
+    assert valid.all()
+    np.testing.assert_allclose(uvz[1], geo.project(X, K), atol=2e-3)  # float32 pixels
