@@ -177,6 +177,24 @@ class PoseConfig:
     """Fraction of a chunk's frames that need a reliable pose for the chunk to be 3D."""
     min_depth_fill: float = 0.3
     """Fraction of grid points with valid depth in the reference frame needed for 3D."""
+    depth_fallback_mm: float = 6.0
+    """A frame PnP cannot register (blur, fast turns) is registered by depth-only ICP against the
+    previous frame when that leaves at most this median point-to-plane residual, millimetres (0 = off)."""
+    depth_edge_margin_px: int = 3
+    """The sensor backend gives no depth to a trace point within this many pixels of a depth edge or
+    hole (the point stays 2D in that frame): colour and depth are registered only to a few pixels,
+    so depth read there may be the other surface's. 0 = off."""
+    rolling_shutter_s: float = 0.0
+    """Rolling-shutter readout time of the colour camera, first row to last, seconds (0 = global
+    shutter). When set, the sensor backend rotates each observation to its frame's middle-row pose
+    with the angular velocity of its own first pass, and the lift does the same."""
+    depth_rolling_shutter_s: float = 0.0
+    """Rolling-shutter readout time of the depth camera, seconds (0 = global shutter): depth row v
+    is taken as seen at its own time when colour rays are looked up in it."""
+    depth_timing: bool = True
+    """Read depth at the depth image's own time stamp when it differs from the colour's (TUM): the
+    sensor backend maps each colour ray through the camera motion between the two, interpolated
+    from its own first-pass poses."""
 
 
 @dataclass
