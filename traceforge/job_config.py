@@ -43,6 +43,8 @@ JOB_SETTABLE: dict[str, dict[str, Spec]] = {
         "depth_min": (float, 0.0, 1000.0), "depth_max": (float, 0.0, 1000.0), "depth_edge_tol": _FRAC,
         "ransac_px": _PX, "min_inliers": (int, 3, 10_000), "max_reproj_px": _PX, "keyframe_every": (int, 1, 1000),
         "keyframe_min_tracked": (int, 3, 10_000), "min_good_frames": _FRAC, "min_depth_fill": _FRAC,
+        "depth_fallback_mm": (float, 0.0, 100.0), "depth_edge_margin_px": (int, 0, 50),
+        "rolling_shutter_s": (float, 0.0, 0.2), "depth_rolling_shutter_s": (float, 0.0, 0.2), "depth_timing": bool,
     },
     "retime": {"mode": ("spread", "interval"), "top_frac": _FRAC, "interval": (float, 1e-4, 1.0)},
     "output": {"previews": bool, "jpeg_quality": (int, 1, 100)},
