@@ -144,6 +144,43 @@ class TrackConfig:
     """A reference re-alignment that moves a point further than this is rejected, pixels."""
     max_patch_error: float = 20.0
     """Mean absolute patch difference (0-255) against the reference above which a point is occluded."""
+    # The "flowlk" tracker (the CPU default; see traceforge.tracking.flowlk).
+    work_size: int = 640
+    """flowlk: long side, pixels, of the working resolution (larger inputs are tracked shrunk; positions
+    are reported in source pixels; never upscaled)."""
+    flow_scale: float = 0.5
+    """flowlk: the dense flow is computed at this fraction of the working resolution."""
+    flow_preset: str = "fast"
+    """flowlk: OpenCV DIS preset of the dense flow: "ultrafast", "fast" or "medium"."""
+    half_window: int = 7
+    """flowlk: half side, pixels, of the reference patch aligned and scored (window 2 h + 1)."""
+    search_px: int = 4
+    """flowlk: how far, working pixels, the alignment may move a point from its flow prediction."""
+    refind_px: int = 8
+    """flowlk: ... and from its neighbour-model prediction (re-finding after occlusion or a miss)."""
+    jacobian_px: float = 4.0
+    """flowlk: spacing, working pixels, of the flow samples that give a patch's local affine change."""
+    min_texture: float = 4.0
+    """flowlk: smaller structure-tensor eigenvalue (grey levels^2 per pixel) a reference patch needs to
+    be aligned by its own texture; below it the point is carried by the flow."""
+    ncc_pin: float = 0.75
+    """flowlk: correlation with the warped reference above which the aligned position wins."""
+    ncc_occluded: float = 0.4
+    """flowlk: a textured point matching its reference below this, sharp and blurred, is occluded."""
+    flat_mean_change: float = 25.0
+    """flowlk: a texture-poor patch whose mean grey level moved by more than this is covered."""
+    flat_sd_rise: float = 10.0
+    """flowlk: ... or whose grey-level spread rose by more than this (texture it never had)."""
+    carried_conf: float = 0.3
+    """flowlk: ``conf`` of a visible point carried by flow or neighbours rather than its own texture."""
+    pinned_conf: float = 0.5
+    """flowlk: points at or above this ``conf`` anchor the neighbour model that re-finds lost points."""
+    model_neighbours: int = 8
+    """flowlk: pinned neighbours of the local affine model that predicts a point that is not visible."""
+    model_ridge: float = 0.1
+    """flowlk: pull of that affine fit towards a pure translation (few or collinear neighbours)."""
+    model_outlier_px: float = 2.0
+    """flowlk: residual scale, working pixels, past which a neighbour is down-weighted in that fit."""
 
 
 @dataclass

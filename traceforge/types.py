@@ -98,6 +98,14 @@ class Tracks:
     uv: np.ndarray  # (T, N, 2) float32 pixels in each frame's own image
     vis: np.ndarray  # (T, N) bool: tracked and visible in that frame
     tracker: str = ""
+    # (T, N) float32 in [0, 1]: how the position is held. 0 where not visible; for "flowlk", the
+    # match score against the reference patch when the point's own texture pins it (>= 0.5) and
+    # ``track.carried_conf`` when dense flow or its neighbours carry it. None: 1.0 where visible.
+    conf: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.conf is None:
+            self.conf = self.vis.astype(np.float32)
 
 
 @dataclass

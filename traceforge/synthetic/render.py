@@ -16,8 +16,8 @@ import numpy as np
 from traceforge import geometry as geo
 
 from traceforge.synthetic.scene import (
-    MOVING, TEX_SIZE, TEXEL_M, Box, SceneSpec, camera_poses, face_textures, intrinsics,
-    moving_box_poses, scene_boxes,
+    MOVING, OCCLUDER, TEX_SIZE, TEXEL_M, Box, SceneSpec, camera_poses, face_textures, intrinsics,
+    moving_box_poses, occluder_poses, scene_boxes,
 )
 
 __all__ = ["SceneSpec", "Sequence", "render", "grid_points"]
@@ -27,20 +27,24 @@ _SUB = np.array([[-0.25, -0.25], [0.25, -0.25], [-0.25, 0.25], [0.25, 0.25]])  #
 
 @dataclass
 class Sequence:
-    """A rendered clip. ``world_from_object`` (T, 4, 4) is the moving box's pose per frame."""
+    """A rendered clip. ``world_from_object`` (T, 4, 4) is the moving box's pose per frame,
+    ``world_from_occluder`` (T, 4, 4) the pole's (None without one)."""
 
     rgb: np.ndarray  # (T, H, W, 3) uint8
     depth: np.ndarray  # (T, H, W) float32 metres, z-depth at pixel centres, > 0 everywhere
     K: np.ndarray  # (3, 3) float64
     cam_from_world: np.ndarray  # (T, 4, 4) float64
-    object_id: np.ndarray  # (T, H, W) int16: 0 static scenery, 1 moving box
+    object_id: np.ndarray  # (T, H, W) int16: 0 static scenery, 1 moving box, 2 occluding pole
     fps: float
     spec: SceneSpec
     world_from_object: np.ndarray | None = field(default=None, repr=False)
+    world_from_occluder: np.ndarray | None = field(default=None, repr=False)
 
     def __post_init__(self):
         if self.world_from_object is None:
             self.world_from_object = moving_box_poses(self.spec)
+        if self.world_from_occluder is None:
+            self.world_from_occluder = occluder_poses(self.spec)
 
     def __len__(self) -> int:
         return len(self.rgb)
@@ -49,9 +53,14 @@ class Sequence:
         """Frames ``[start, end)`` (copies) with the matching poses; ``spec`` still describes the
         whole clip, so frame 0 of the slice is frame ``start`` of ``spec``'s motion."""
         s = slice(start, end)
+        occ = None if self.world_from_occluder is None else self.world_from_occluder[s].copy()
         return replace(self, rgb=self.rgb[s].copy(), depth=self.depth[s].copy(),
                        cam_from_world=self.cam_from_world[s].copy(), object_id=self.object_id[s].copy(),
-                       world_from_object=self.world_from_object[s].copy())
+                       world_from_object=self.world_from_object[s].copy(), world_from_occluder=occ)
+
+    def _poses_at(self, t: int) -> list[tuple[Box, np.ndarray]]:
+        occ = None if self.world_from_occluder is None else self.world_from_occluder[t]
+        return _posed_boxes(self.world_from_object[t], occ, self.spec)
 
     def ground_truth_tracks(self, uv_ref: np.ndarray, ref: int = 0, end: int | None = None) -> dict:
         """Exact tracks of query pixels ``uv_ref`` (N, 2) of frame ``ref`` over frames ``ref..end-1``.
@@ -59,7 +68,8 @@ class Sequence:
         Returns ``uv`` (T', N, 2) projections; ``vis`` (T', N) in front, inside
         ``[0, W-1] x [0, H-1]`` and not occluded (z within max(1 cm, 1 %) of the rendered depth at
         the nearest pixel); ``xyz_ref`` (T', N, 3) the point at time t in the reference camera's
-        frame (m); ``moving`` (N,) on the moving box; ``cam_from_ref`` (T', 4, 4).
+        frame (m); ``moving`` (N,) on the moving box; ``object`` (N,) 0 static, 1 moving box,
+        2 pole; ``cam_from_ref`` (T', 4, 4).
         """
         uv_ref = np.asarray(uv_ref, np.float64).reshape(-1, 2)
         end = len(self) if end is None else end
@@ -69,12 +79,17 @@ class Sequence:
         d_cam = np.linalg.inv(self.K) @ np.vstack([uv_ref.T, np.ones(len(uv_ref))])
         d = world_from_ref[:3, :3] @ d_cam
         c = world_from_ref[:3, 3]
-        t, obj, _, _ = _cast(c, d, _posed_boxes(self.world_from_object[ref]))
+        t, obj, _, _ = _cast(c, d, self._poses_at(ref))
         p0 = c[:, None] + t * d  # (3, N) world at time ref
         moving = obj == MOVING
-        # The moving box's points ride along with it: p(t) = world_from_obj(t) obj_from_world(ref) p0.
-        motion = self.world_from_object[ts] @ np.linalg.inv(self.world_from_object[ref])  # (T', 4, 4)
-        p = np.where(moving[None, None], motion[:, :3, :3] @ p0 + motion[:, :3, 3:], p0[None])  # (T', 3, N)
+        # Points on a moving object ride along with it: p(t) = world_from_obj(t) obj_from_world(ref) p0.
+        p = np.repeat(p0[None], len(ts), axis=0)  # (T', 3, N)
+        for b, poses in ((MOVING, self.world_from_object), (OCCLUDER, self.world_from_occluder)):
+            on = obj == b
+            if poses is None or not on.any():
+                continue
+            motion = poses[ts] @ np.linalg.inv(poses[ref])  # (T', 4, 4)
+            p[:, :, on] = motion[:, :3, :3] @ p0[:, on] + motion[:, :3, 3:]
         cam = self.cam_from_world[ts, :3, :3] @ p + self.cam_from_world[ts, :3, 3:]
         z = cam[:, 2]
         front = z > 1e-6
@@ -87,7 +102,8 @@ class Sequence:
         d_img = self.depth[ts[:, None], vi, ui].astype(np.float64)
         vis = inside & (z <= d_img + np.maximum(0.01, 0.01 * d_img))
         xyz_ref = np.einsum("ij,tjn->tni", ref_from_world[:3, :3], p) + ref_from_world[:3, 3]
-        return {"uv": uv, "vis": vis, "xyz_ref": xyz_ref, "moving": moving,
+        ids = np.where(moving, 1, np.where(obj == OCCLUDER, 2, 0))
+        return {"uv": uv, "vis": vis, "xyz_ref": xyz_ref, "moving": moving, "object": ids,
                 "cam_from_ref": self.cam_from_world[ts] @ world_from_ref}
 
 
@@ -96,11 +112,14 @@ def grid_points(width: int, height: int, n: int = 20) -> np.ndarray:
     return geo.grid_points(width, height, n).astype(np.float64)
 
 
-def _posed_boxes(world_from_moving: np.ndarray) -> list[tuple[Box, np.ndarray]]:
-    """(box, box_from_world) for every box, the moving one at the given pose."""
-    boxes = scene_boxes()
+def _posed_boxes(world_from_moving: np.ndarray, world_from_occluder: np.ndarray | None = None,
+                 spec: SceneSpec | None = None) -> list[tuple[Box, np.ndarray]]:
+    """(box, box_from_world) for every box, the moving one (and the pole) at the given pose."""
+    boxes = scene_boxes(spec)
     poses = [b.world_from_box for b in boxes]
     poses[MOVING] = world_from_moving
+    if world_from_occluder is not None:
+        poses[OCCLUDER] = world_from_occluder
     return [(b, np.linalg.inv(p)) for b, p in zip(boxes, poses)]
 
 
@@ -206,7 +225,8 @@ def render(spec: SceneSpec) -> Sequence:
     K = intrinsics(spec)
     cam_from_world = camera_poses(spec)
     world_from_moving = moving_box_poses(spec)
-    boxes = scene_boxes()
+    world_from_occ = occluder_poses(spec)
+    boxes = scene_boxes(spec)
     atlas = _atlas(face_textures(spec, boxes))
     uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
     # Camera-frame ray directions (3, 4, H, W) of the 2x2 colour sub-rays, and (3, H, W) centres.
@@ -219,16 +239,17 @@ def render(spec: SceneSpec) -> Sequence:
     for i in range(n_frames):
         world_from_cam = np.linalg.inv(cam_from_world[i])
         c, r = world_from_cam[:3, 3], world_from_cam[:3, :3]
-        posed = _posed_boxes(world_from_moving[i])
+        posed = _posed_boxes(world_from_moving[i], None if world_from_occ is None else world_from_occ[i], spec)
         wins = [_window(b, np.linalg.inv(bfw), cam_from_world[i], K, w, h) for b, bfw in posed]
         # Depth and ids: float64 centre rays, the same computation as ground_truth_tracks.
         t, obj, _, _ = _cast(c, np.tensordot(r, d_mid, axes=1), posed, wins)
         depth[i] = t
-        object_id[i] = obj == MOVING
+        object_id[i] = np.where(obj == MOVING, 1, np.where(obj == OCCLUDER, 2, 0))
         # Colour: float32 is plenty and twice as fast.
         sub_wins = [w_ if w_ is None or w_ is False else (slice(None),) + w_ for w_ in wins]
         _, _, face, tx = _cast(c, np.tensordot(r, d_sub, axes=1).astype(np.float32), posed, sub_wins)
         colour = _sample(atlas, face.reshape(4 * h, w), tx.reshape(2, 4 * h, w)).reshape(4, h, w, 3)
         rgb[i] = np.clip(colour.mean(axis=0) * 255.0 + 0.5, 0, 255).astype(np.uint8)
     return Sequence(rgb=rgb, depth=depth, K=K, cam_from_world=cam_from_world, object_id=object_id,
-                    fps=spec.fps, spec=spec, world_from_object=world_from_moving)
+                    fps=spec.fps, spec=spec, world_from_object=world_from_moving,
+                    world_from_occluder=world_from_occ)

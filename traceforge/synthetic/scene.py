@@ -8,6 +8,11 @@ Every surface is a face of an oriented box: the room is a closed box seen from t
 walls, ceiling), so every ray hits something; two static boxes and one moving box stand on the
 table. Face ``f`` of box ``b`` is ``b * 6 + 2 * axis + side`` where ``axis`` is the box-local axis
 of the face normal and ``side`` is 1 for the ``+half`` face.
+
+Harder variants for trackers (all off by default, so existing scenes render bit for bit): ``turn_deg``
+yaws the moving box while it slides, ``plain`` makes the walls, the ceiling, one static box and the
+moving box's top texture-poor (a flat colour with sub-grey-level shading), and ``occluder`` sweeps a
+tall pole (box :data:`OCCLUDER`) between the camera and the table during a frame interval.
 """
 
 from __future__ import annotations
@@ -24,6 +29,10 @@ LIGHT = np.array([0.35, -0.6, 1.0]) / np.linalg.norm([0.35, -0.6, 1.0])  # towar
 MOVING = 3  # index of the moving box in :func:`scene_boxes`
 MOVE_STEP = np.array([0.2, 0.0, 0.0])  # displacement per motion interval, alternating sign
 MOVE_LIFT = 0.03  # peak lift (m) during a motion; back on the table at the end
+OCCLUDER = 4  # index of the occluding pole (present only with ``SceneSpec.occluder``)
+OCCLUDER_HALF = np.array([0.06, 0.03, 0.5])  # pole half extents (m): 12 cm wide, 1 m tall
+OCCLUDER_PATH = ((-0.75, -0.45, 0.5), (0.75, -0.45, 0.5))  # pole centre at the interval's ends
+OCCLUDER_PARK = (3.0, -0.45, 0.5)  # outside the room (never the nearest hit) before and after
 
 
 @dataclass
@@ -43,6 +52,10 @@ class SceneSpec:
     # Centre of this camera in the path's camera frame (m): (0.025, 0, 0) renders what a second
     # camera 2.5 cm to the right on the same rig sees, e.g. the depth camera of an RGB-D sensor.
     rig_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    turn_deg: float = 0.0  # yaw of the moving box over each motion interval (alternating sign)
+    plain: bool = False  # texture-poor walls, ceiling, static box 2 and the moving box's top
+    # Half-open frame interval [a, b) over which the pole sweeps left to right in front of the table.
+    occluder: tuple[int, int] | None = None
 
 
 @dataclass(frozen=True)
@@ -64,8 +77,9 @@ def _pose(yaw_deg: float, xyz) -> np.ndarray:
     return m
 
 
-def scene_boxes() -> list[Box]:
-    """Room, two static boxes, then the moving box (index :data:`MOVING`) at its rest pose."""
+def scene_boxes(spec: SceneSpec | None = None) -> list[Box]:
+    """Room, two static boxes, then the moving box (index :data:`MOVING`) at its rest pose, then the
+    occluding pole (index :data:`OCCLUDER`, parked) when ``spec.occluder`` is set."""
     lo, hi = np.array([-1.6, -1.8, 0.0]), np.array([1.6, 1.4, 2.2])
     boxes = [Box((hi - lo) / 2, _pose(0.0, (hi + lo) / 2), inside=True)]
     for yaw, xy, size in [(25.0, (-0.5, 0.4), (0.25, 0.2, 0.3)), (-15.0, (0.45, 0.5), (0.18, 0.2, 0.22))]:
@@ -73,7 +87,23 @@ def scene_boxes() -> list[Box]:
         boxes.append(Box(half, _pose(yaw, (*xy, half[2]))))
     half = np.array([0.24, 0.22, 0.18]) / 2
     boxes.append(Box(half, _pose(10.0, (-MOVE_STEP[0] / 2, -0.2, half[2]))))
+    if spec is not None and spec.occluder is not None:
+        boxes.append(Box(OCCLUDER_HALF, _pose(0.0, OCCLUDER_PARK)))
     return boxes
+
+
+def occluder_poses(spec: SceneSpec) -> np.ndarray | None:
+    """(T, 4, 4) world_from_box of the pole: a constant-speed sweep over ``spec.occluder``, parked
+    outside the room before and after; None without an occluder."""
+    if spec.occluder is None:
+        return None
+    a, b = spec.occluder
+    poses = np.repeat(_pose(0.0, OCCLUDER_PARK)[None], spec.n_frames, axis=0)
+    lo, hi = np.array(OCCLUDER_PATH)
+    for t in range(max(a, 0), min(b, spec.n_frames)):
+        s = (t - a) / max(b - a - 1, 1)
+        poses[t, :3, 3] = lo + s * (hi - lo)
+    return poses
 
 
 def moving_box_poses(spec: SceneSpec) -> np.ndarray:
@@ -81,6 +111,7 @@ def moving_box_poses(spec: SceneSpec) -> np.ndarray:
     interval (alternating, so it stays in view) with a small lift, still outside the intervals."""
     t = np.arange(spec.n_frames, dtype=np.float64)
     offset = np.zeros((spec.n_frames, 3))
+    yaw = np.zeros(spec.n_frames)
     for k, (a, b) in enumerate(spec.object_motion):
         if b <= a:
             continue
@@ -88,8 +119,11 @@ def moving_box_poses(spec: SceneSpec) -> np.ndarray:
         e = s * s * (3 - 2 * s)  # smoothstep: zero velocity at both ends
         offset += e[:, None] * MOVE_STEP * (1 if k % 2 == 0 else -1)
         offset[:, 2] += MOVE_LIFT * np.sin(np.pi * e)
+        yaw += np.radians(spec.turn_deg) * e * (1 if k % 2 == 0 else -1)
     poses = np.repeat(scene_boxes()[MOVING].world_from_box[None], spec.n_frames, axis=0)
     poses[:, :3, 3] += offset
+    if spec.turn_deg:  # about the box's own vertical axis (its centre stays on the path)
+        poses[:, :3, :3] = np.stack([_rot(2, a) for a in yaw]) @ poses[:, :3, :3]
     return poses
 
 
@@ -156,6 +190,24 @@ def _path_poses(spec: SceneSpec) -> np.ndarray:
     raise ValueError(f"unknown camera mode {spec.camera!r}")
 
 
+def _plain_texture(rng: np.random.Generator) -> np.ndarray:
+    """(S, S, 3) float32: a flat colour with a smooth ramp of under one grey level, i.e. what a
+    painted wall or a cabinet front gives a tracker (nothing to lock onto)."""
+    base = rng.uniform(0.45, 0.85, 3).astype(np.float32)
+    ramp = np.linspace(-0.002, 0.002, TEX_SIZE, dtype=np.float32)
+    return np.clip(base[None, None] + ramp[None, :, None] + ramp[:, None, None], 0.0, 1.0)
+
+
+def _is_plain(spec: SceneSpec, b: int, axis: int, side: int) -> bool:
+    """Faces that ``spec.plain`` makes texture-poor: the room's walls and ceiling (not the table top),
+    every face of static box 2, and the moving box's top."""
+    if not spec.plain:
+        return False
+    if b == 0:
+        return not (axis == 2 and side == 0)
+    return b == 2 or (b == MOVING and axis == 2 and side == 1)
+
+
 def _texture(rng: np.random.Generator) -> np.ndarray:
     """(S, S, 3) float32 in [0, 1]: multi-scale smooth noise plus blobs, bars and stripes (corners
     for Lucas-Kanade). The noise wraps, so tiling it leaves seams only where shapes are cut."""
@@ -193,6 +245,8 @@ def face_textures(spec: SceneSpec, boxes: list[Box]) -> np.ndarray:
                 shade = 0.55 + 0.45 * max(0.0, float(normal @ LIGHT))
                 if spec.blank:
                     out[f] = np.float32(0.7) * shade
+                elif _is_plain(spec, b, axis, side):
+                    out[f] = _plain_texture(np.random.default_rng([spec.seed, f])) * shade
                 else:
                     out[f] = _texture(np.random.default_rng([spec.seed, f])) * shade
     return out

@@ -20,6 +20,21 @@ def gray_frames(clip: Clip) -> list[np.ndarray]:
     return clip.cache["gray"]
 
 
+def lk_step(a: np.ndarray, b: np.ndarray, p: np.ndarray, win: int, levels: int, guess: np.ndarray | None = None,
+            iters: int = 30, eps: float = 0.01) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One pyramidal LK call: points ``p`` (N, 2) of grey image ``a`` found in ``b`` (starting at
+    ``guess`` when given) -> (positions (N, 2), status (N,) bool, patch error (N,))."""
+    flags = 0
+    nxt = None
+    if guess is not None:
+        flags |= cv2.OPTFLOW_USE_INITIAL_FLOW
+        nxt = guess.reshape(-1, 1, 2).astype(np.float32).copy()
+    out, st, err = cv2.calcOpticalFlowPyrLK(
+        a, b, p.reshape(-1, 1, 2).astype(np.float32), nxt, winSize=(win, win), maxLevel=levels,
+        criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, iters, eps), flags=flags)
+    return out.reshape(-1, 2), st.reshape(-1).astype(bool), err.reshape(-1)
+
+
 @TRACKERS.register("lk", auto_priority=100)
 class LKTracker:
     """OpenCV pyramidal Lucas-Kanade, forward-backward checked, re-anchored on the reference frame."""
@@ -30,19 +45,7 @@ class LKTracker:
     def _lk(self, a, b, p: np.ndarray, guess: np.ndarray | None = None, levels: int | None = None
             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         c = self.cfg
-        flags = 0
-        nxt = None
-        if guess is not None:
-            flags |= cv2.OPTFLOW_USE_INITIAL_FLOW
-            nxt = guess.reshape(-1, 1, 2).astype(np.float32).copy()
-        out, st, err = cv2.calcOpticalFlowPyrLK(
-            a, b, p.reshape(-1, 1, 2).astype(np.float32), nxt,
-            winSize=(c.lk_window, c.lk_window),
-            maxLevel=c.lk_levels if levels is None else levels,
-            criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01),
-            flags=flags,
-        )
-        return out.reshape(-1, 2), st.reshape(-1).astype(bool), err.reshape(-1)
+        return lk_step(a, b, p, c.lk_window, c.lk_levels if levels is None else levels, guess)
 
     def track(self, clip: Clip, queries: np.ndarray) -> Tracks:
         c = self.cfg

@@ -1,0 +1,91 @@
+"""Per-frame work shared by every query grid tracked through one clip, cached in ``clip.cache``.
+
+Grey frames at the working resolution and dense DIS flow
+between consecutive frames are computed once per clip on first use, so a second ``track`` call on
+the same clip (another query grid, the sensor backend's anchor tracks) reuses them.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from ..types import Clip
+from .lk import gray_frames
+
+_PRESETS = {"ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST, "fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
+            "medium": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM}
+
+
+def work_scale(size: tuple[int, int], work_size: int) -> float:
+    """Scale from source to working pixels: the long side capped at ``work_size`` (never upscaled)."""
+    return min(1.0, work_size / max(size)) if work_size > 0 else 1.0
+
+
+def to_work(uv: np.ndarray, s: float) -> np.ndarray:
+    """Source pixels -> working pixels (pixel centres at integers in both)."""
+    return (uv + 0.5) * s - 0.5
+
+
+def to_source(uv: np.ndarray, s: float) -> np.ndarray:
+    return (uv + 0.5) / s - 0.5
+
+
+class FrameStore:
+    """Lazily computed per-frame data of one clip at one working scale."""
+
+    def __init__(self, clip: Clip, scale: float, flow_scale: float, preset: str):
+        self.clip, self.scale, self.flow_scale = clip, scale, flow_scale
+        self.preset = preset
+        self._grey: dict[int, np.ndarray] = {}
+        self._blur: dict[int, np.ndarray] = {}
+        self._flow: dict[tuple[int, int], np.ndarray] = {}
+        self._dis = None
+
+    @classmethod
+    def of(cls, clip: Clip, scale: float, flow_scale: float, preset: str) -> "FrameStore":
+        key = ("flowlk", round(scale, 6), round(flow_scale, 6), preset)
+        if key not in clip.cache:
+            clip.cache[key] = cls(clip, scale, flow_scale, preset)
+        return clip.cache[key]
+
+    def grey(self, t: int) -> np.ndarray:
+        """uint8 grey frame t at the working resolution."""
+        if t not in self._grey:
+            g = gray_frames(self.clip)[t]
+            if self.scale < 1.0:
+                g = cv2.resize(g, None, fx=self.scale, fy=self.scale, interpolation=cv2.INTER_AREA)
+            self._grey[t] = g
+        return self._grey[t]
+
+    def blurred(self, t: int) -> np.ndarray:
+        """Grey frame t blurred by ``sigma`` :data:`._patch.BLUR` (the blur-robust match score)."""
+        if t not in self._blur:
+            from ._patch import BLUR
+
+            self._blur[t] = cv2.GaussianBlur(self.grey(t), (0, 0), BLUR)
+        return self._blur[t]
+
+    def flow(self, a: int, b: int) -> np.ndarray:
+        """Dense DIS flow (H, W, 2) from frame a to frame b in working pixels, computed at
+        ``flow_scale`` of the working resolution (flow is smooth; full resolution buys little)."""
+        if (a, b) not in self._flow:
+            if self._dis is None:
+                self._dis = cv2.DISOpticalFlow_create(_PRESETS[self.preset])
+            fa, fb = self.grey(a), self.grey(b)
+            if self.flow_scale < 1.0:
+                fa, fb = (cv2.resize(x, None, fx=self.flow_scale, fy=self.flow_scale, interpolation=cv2.INTER_AREA)
+                          for x in (fa, fb))
+            f = self._dis.calc(fa, fb, None)
+            if self.flow_scale < 1.0:
+                f = f / self.flow_scale
+            self._flow[(a, b)] = f
+        return self._flow[(a, b)]
+
+    def sample_flow(self, a: int, b: int, uv: np.ndarray) -> np.ndarray:
+        """Flow a->b (N, 2) at working-pixel positions ``uv`` (bilinear, border replicated)."""
+        f = self.flow(a, b)
+        s = self.flow_scale
+        m = to_work(uv.astype(np.float32), s).reshape(-1, 1, 2)
+        out = cv2.remap(f, m[..., 0].copy(), m[..., 1].copy(), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return out.reshape(-1, 2)

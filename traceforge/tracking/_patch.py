@@ -1,0 +1,135 @@
+"""Batched affine-warped alignment of reference patches (the pinning step of
+:mod:`traceforge.tracking.flowlk`).
+
+OpenCV's pyramidal LK aligns a translation-only window and its Python binding cannot take a warped
+template, so a patch on a surface that turns drifts. Here every point has its own 2x2 map ``A``
+(reference-frame offsets -> current-frame offsets). One ``cv2.remap`` call builds a mosaic whose
+tile k is point k's reference neighbourhood warped through ``A``; OpenCV's LK then aligns each
+tile's centre in the current frame, which is the C++ speed of LK with per-point affine templates. The zero-normalised
+cross-correlation (NCC) at the solution, at full detail and blurred, tells a point that matches its
+reference from one that is covered.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .lk import lk_step
+
+BLUR = 1.5  # sigma, pixels, of the blurred score (motion blur of a few pixels barely lowers it)
+
+
+def _grid(r: int) -> np.ndarray:
+    o = np.arange(-r, r + 1, dtype=np.float32)
+    ox, oy = np.meshgrid(o, o)
+    return np.stack([ox, oy], -1)  # (S, S, 2)
+
+
+def _maps(centres: np.ndarray, r: int, A: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """Sampling maps (N, S, S) of tiles (S = 2 r + 1) around ``centres`` (N, 2), optionally through
+    per-point maps ``A`` (N, 2, 2) of the offsets."""
+    g = _grid(r)
+    cx = centres[:, 0, None, None].astype(np.float32)
+    cy = centres[:, 1, None, None].astype(np.float32)
+    gx, gy = g[None, ..., 0], g[None, ..., 1]
+    if A is None:
+        return cx + gx, cy + gy
+    A = A.astype(np.float32)
+    return (cx + A[:, 0, 0, None, None] * gx + A[:, 0, 1, None, None] * gy,
+            cy + A[:, 1, 0, None, None] * gx + A[:, 1, 1, None, None] * gy)
+
+
+def mosaic(img: np.ndarray, centres: np.ndarray, r: int, A: np.ndarray | None = None) -> np.ndarray:
+    """Tiles of ``img`` around ``centres`` stacked vertically: an (N S, S) image (bilinear, border
+    replicated)."""
+    mx, my = _maps(centres, r, A)
+    n, s = mx.shape[:2]
+    return cv2.remap(img, mx.reshape(n * s, s), my.reshape(n * s, s), cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_REPLICATE)
+
+
+def _layout(m: np.ndarray, cols: int) -> np.ndarray:
+    """(N, S, S) tiles -> (rows S, cols S) image, row-major."""
+    n, s = m.shape[:2]
+    rows = -(-n // cols)
+    m = np.concatenate([m, np.zeros((rows * cols - n, s, s), m.dtype)]) if rows * cols > n else m
+    return m.reshape(rows, cols, s, s).transpose(0, 2, 1, 3).reshape(rows * s, cols * s)
+
+
+def _weights(h: int) -> np.ndarray:
+    """Gaussian weights over a (2h+1)^2 window: the centre counts most, so an occluding edge lowers
+    the score before it reaches the point."""
+    o = np.arange(-h, h + 1, dtype=np.float32)
+    g = np.exp(-0.5 * (o / max(0.6 * h, 1.0)) ** 2)
+    w = g[:, None] * g[None]
+    return w / w.sum()
+
+
+def _stats(p: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    mu = np.einsum("nij,ij->n", p, w)
+    sd = np.sqrt(np.maximum(np.einsum("nij,ij->n", (p - mu[:, None, None]) ** 2, w), 1e-6))
+    return mu, sd
+
+
+def ncc(a: np.ndarray, b: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Weighted zero-normalised cross-correlation (N,) of patch stacks a, b (N, h, h)."""
+    ma, sa = _stats(a, w)
+    mb, sb = _stats(b, w)
+    return np.einsum("nij,nij,ij->n", a - ma[:, None, None], b - mb[:, None, None], w) / (sa * sb)
+
+
+@dataclass
+class Match:
+    pos: np.ndarray  # (N, 2) aligned positions
+    ok: np.ndarray  # (N,) LK converged inside its tile
+    score: np.ndarray  # (N,) NCC with the warped reference at full detail
+    score_blur: np.ndarray  # (N,) the same after blurring both (robust to motion blur)
+    texture: np.ndarray  # (N,) smaller structure-tensor eigenvalue of the template (grey^2 / px)
+    mean_change: np.ndarray  # (N,) |mean grey level - the reference's|
+    sd_rise: np.ndarray  # (N,) grey-level spread minus the reference's
+
+
+def align(ref: np.ndarray, ref_blur: np.ndarray, q: np.ndarray, A: np.ndarray, cur: np.ndarray,
+          cur_blur: np.ndarray, pred: np.ndarray, half: int, search: int, levels: int = 1) -> Match:
+    """Align the reference patches of ``ref`` at ``q`` (N, 2), warped by ``A``, to ``cur`` starting at
+    ``pred`` (N, 2); ``ref_blur``, ``cur_blur`` are the images blurred by :data:`BLUR` (computed once per frame). ``half``: half window of the alignment and the scores; ``search``: how far the
+    solution may move, pixels (the tiles are sized for it)."""
+    n = len(q)
+    H, W = cur.shape[:2]
+    # Templates laid out as tiles of an image the size of the frame (OpenCV's LK wants two images
+    # of one size): LK then aligns each tile's centre directly in the current frame, from ``pred``.
+    r = half + 2 * levels + 2
+    s = 2 * r + 1
+    cols = max(1, W // s)
+    Ainv = np.linalg.inv(A)
+    mx, my = _maps(q, r, Ainv)
+    mx, my = _layout(mx, cols), _layout(my, cols)
+    tmpl = cv2.remap(ref, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    big = (max(H, tmpl.shape[0]), max(W, tmpl.shape[1]))
+    tmpl = cv2.copyMakeBorder(tmpl, 0, big[0] - tmpl.shape[0], 0, big[1] - tmpl.shape[1], cv2.BORDER_CONSTANT)
+    img = cur if big == (H, W) else cv2.copyMakeBorder(cur, 0, big[0] - H, 0, big[1] - W, cv2.BORDER_REPLICATE)
+    k = np.arange(n)
+    c = np.stack([(k % cols) * s + r, (k // cols) * s + r], -1).astype(np.float32)
+    out, st, _ = lk_step(tmpl, img, c, 2 * half + 1, levels, guess=pred, iters=10, eps=0.03)
+    ok = st & np.all(np.isfinite(out), 1) & (np.abs(out - pred).max(axis=1) <= search)
+    pos = np.where(ok[:, None], out, pred)
+    t_c = tmpl[(c[:, 1, None, None] + _grid(half)[None, ..., 1]).astype(np.int64),
+               (c[:, 0, None, None] + _grid(half)[None, ..., 0]).astype(np.int64)].astype(np.float32)
+    w = _weights(half)
+    cur_c = mosaic(cur, pos, half).reshape(n, 2 * half + 1, 2 * half + 1).astype(np.float32)
+    blur = _weights(half + 2)
+    # Blurring then warping the reference equals warping then blurring for the mild maps used here.
+    t_b = mosaic(ref_blur, q, half + 2, Ainv).reshape(n, 2 * half + 5, -1).astype(np.float32)
+    c_b = mosaic(cur_blur, pos, half + 2).reshape(n, 2 * half + 5, -1).astype(np.float32)
+    gx = 0.5 * (t_c[:, 1:-1, 2:] - t_c[:, 1:-1, :-2])
+    gy = 0.5 * (t_c[:, 2:, 1:-1] - t_c[:, :-2, 1:-1])
+    wi = _weights(half - 1)
+    a, b, cc = (np.einsum("nij,ij->n", x, wi) for x in (gx * gx, gx * gy, gy * gy))
+    texture = 0.5 * (a + cc) - np.sqrt(0.25 * (a - cc) ** 2 + b * b)
+    mt, st_ = _stats(t_c, w)
+    mc, sc = _stats(cur_c, w)
+    return Match(pos=pos.astype(np.float32), ok=ok, score=ncc(t_c, cur_c, w), score_blur=ncc(t_b, c_b, blur),
+                 texture=texture, mean_change=np.abs(mc - mt), sd_rise=sc - st_)

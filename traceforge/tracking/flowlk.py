@@ -1,0 +1,257 @@
+"""The CPU default tracker: dense flow carries every point, reference alignment pins it down.
+
+Per frame t and point (all steps batched over the points; see ``docs`` in the README):
+
+1. **Carry.** A point seen in frame t-1 moves by the DIS dense flow t-1 -> t at its position, and its
+   affine map ``A`` (reference offsets -> current offsets) by the flow's local Jacobian. Dense flow
+   propagates motion into texture-poor regions from their surroundings, so a point on a plain wall
+   or under motion blur keeps a position instead of dying.
+2. **Pin.** The point's reference patch, warped by ``A`` (so a turning or rolling surface still
+   matches), is aligned to frame t (:mod:`._patch`). Where the point has texture of its own and the
+   match is good, this position wins: it is measured against the reference, so static textured
+   points do not drift and carried points are pulled back.
+3. **Judge.** A point is invisible only with evidence: outside the image, or a textured point that
+   matches its reference at neither scale, or a texture-poor point whose patch changed to something
+   else (a new mean or new texture). Blur and flatness alone are not evidence. ``conf`` says how the
+   position was held: the match score when pinned by its own texture, ``carried_conf`` when carried.
+4. **Re-find.** A point that did not pin at its flow prediction is predicted again by a robust local
+   affine fit to its nearest pinned neighbours (the grid is a mesh: their motion since the point was
+   last pinned), which the flow cannot give near an occluder (it drags points along with it), and
+   aligned there with a wider search. A point that is not visible comes back as soon as it matches
+   its reference (or, texture-poor, as soon as its patch looks like itself again).
+
+Queries may be (N, 2) pixels in frame 0 or (N, 3) rows ``(t, u, v)``: a point starts at its own
+frame and is tracked forwards (NaN and not visible before it). Per-frame grey images and flow live
+in ``clip.cache`` (:mod:`._frames`), so several query grids of one clip share them. Large inputs are
+tracked at a working resolution (long side ``work_size``); positions are in source pixels.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from ..config import Config
+from ..registry import TRACKERS
+from ..types import Clip, Tracks
+from . import _patch
+from ._frames import FrameStore, to_source, to_work, work_scale
+
+log = logging.getLogger(__name__)
+
+
+def split_queries(queries: np.ndarray, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 2) at frame 0 or (N, 3) ``(t, u, v)`` -> (query frames (N,) int, pixels (N, 2))."""
+    q = np.asarray(queries, dtype=np.float64)
+    if q.ndim != 2 or q.shape[1] not in (2, 3):
+        raise ValueError(f"queries must be (N, 2) or (N, 3), got {q.shape}")
+    if q.shape[1] == 2:
+        return np.zeros(len(q), np.int64), q
+    t = q[:, 0].astype(np.int64)
+    if len(t) and (t.min() < 0 or t.max() >= n_frames or np.any(t != q[:, 0])):
+        raise ValueError("query frame indices must be integers within the clip")
+    return t, q[:, 1:]
+
+
+def _affine_fit(x0: np.ndarray, x1: np.ndarray, w: np.ndarray, ridge: float) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted least squares ``x1 ~ M x0 + b`` per row set: x0, x1 (n, K, 2) centred on the point
+    being predicted, w (n, K). A ridge pulls M towards the mean displacement's identity map when the
+    neighbours are few or collinear. Returns (b (n, 2), M (n, 2, 2))."""
+    X = np.concatenate([x0, np.ones(x0.shape[:2] + (1,))], -1)  # (n, K, 3)
+    G = np.einsum("nk,nki,nkj->nij", w, X, X)
+    R = np.einsum("nk,nki,nkj->nij", w, X, x1)  # (n, 3, 2)
+    reg = ridge * np.einsum("nk->n", w)[:, None, None] * np.diag([1.0, 1.0, 0.0])[None]
+    prior = np.zeros((1, 3, 2))
+    prior[0, 0, 0] = prior[0, 1, 1] = 1.0
+    sol = np.linalg.solve(G + reg + 1e-9 * np.eye(3)[None], R + reg @ prior)
+    return sol[:, 2, :], np.transpose(sol[:, :2, :], (0, 2, 1))
+
+
+@TRACKERS.register("flowlk", auto_priority=90)
+class FlowLKTracker:
+    """CPU: DIS flow carries every point, affine reference alignment pins it; occlusion needs evidence."""
+
+    def __init__(self, cfg: Config):
+        self.cfg = cfg.track
+
+    def track(self, clip: Clip, queries: np.ndarray) -> Tracks:
+        c = self.cfg
+        T = len(clip.frames)
+        W, H = clip.size
+        qt, quv = split_queries(queries, T)
+        s = work_scale((W, H), c.work_size)
+        fs = FrameStore.of(clip, s, c.flow_scale, c.flow_preset)
+        N = len(quv)
+        q = to_work(quv, s).astype(np.float32)
+        self._lo, self._hi = to_work(np.zeros(2), s), to_work(np.array([W - 1.0, H - 1.0]), s)
+        st = _State(T, N)
+        for t in range(T):
+            new = np.flatnonzero(qt == t)
+            st.P[t, new], st.vis[t, new], st.conf[t, new] = q[new], True, 1.0
+            st.pinned_at[new] = t
+            act = np.flatnonzero(qt < t)
+            if len(act):
+                self._step(fs, t, act, qt, q, st)
+                self._mesh_affine(st, t, act, qt, q)
+        uv = to_source(st.P, s)
+        inside = self._inside(st.P)
+        uv[~inside] = np.nan
+        vis = st.vis & inside
+        for k in range(N):  # the query rows are the queries, exactly
+            uv[qt[k], k] = quv[k]
+        return Tracks(uv=uv.astype(np.float32), vis=vis, tracker="flowlk", conf=np.where(vis, st.conf, 0.0))
+
+    def _step(self, fs: FrameStore, t: int, act: np.ndarray, qt, q, st: "_State") -> None:
+        c = self.cfg
+        prev = st.P[t - 1, act]
+        known = np.all(np.isfinite(prev), 1)
+        f_pred = prev.copy()
+        f_pred[known] = prev[known] + fs.sample_flow(t - 1, t, prev[known])
+        A_f = st.A[act].copy()
+        A_f[known] = self._flow_jacobian(fs, t, prev[known]) @ A_f[known]
+        m1 = self._align(fs, t, act, qt, q, A_f, f_pred, c.search_px, 0)
+        pin1 = self._pinned(m1) & known
+        st.P[t, act[pin1]], st.A[act[pin1]] = m1.pos[pin1], A_f[pin1]
+        st.vis[t, act[pin1]], st.conf[t, act[pin1]] = True, np.clip(m1.score[pin1], 0, 1)
+        st.pinned_at[act[pin1]] = t
+        rest = np.flatnonzero(~pin1)
+        if not len(rest):
+            return
+        k = act[rest]
+        m_pred, M = self._neighbour_model(k, st, t)
+        A_m = M @ st.A_pin[k]
+        m2 = self._align(fs, t, k, qt, q, A_m, m_pred, c.refind_px, 1)
+        pin2 = self._pinned(m2) & np.all(np.isfinite(m_pred), 1)
+        was = st.vis[t - 1, k]
+        # Not pinned: the point follows its neighbours (measured: on synthetic texture-poor faces and
+        # near occluders that beats the flow, which is smooth across motion boundaries); the flow
+        # carries it only where there are too few pinned neighbours (heavy blur).
+        use_flow = ~np.all(np.isfinite(m_pred), 1) & np.all(np.isfinite(f_pred[rest]), 1)
+        pos = np.where(pin2[:, None], m2.pos, np.where(use_flow[:, None], f_pred[rest], m_pred))
+        A_new = np.where(pin2[:, None, None], A_m, np.where(use_flow[:, None, None], A_f[rest], A_m))
+        m = _pick(m1, rest, m2, ~use_flow | pin2)
+        textured = m.texture >= c.min_texture
+        evidence = np.where(textured, (m.score < c.ncc_occluded) & (m.score_blur < c.ncc_occluded),
+                            (m.mean_change > c.flat_mean_change) | (m.sd_rise > c.flat_sd_rise))
+        inside = self._inside(pos)
+        seen = inside & (pin2 | np.where(was, ~evidence, ~textured & ~evidence))
+        st.P[t, k], st.A[k] = pos, A_new
+        st.vis[t, k] = seen
+        st.conf[t, k] = np.where(pin2, np.clip(m2.score, 0, 1), c.carried_conf) * seen
+        st.pinned_at[k[pin2]] = t
+        st.A_pin[act[pin1]] = A_f[pin1]
+        st.A_pin[k[pin2]] = A_m[pin2]
+
+    def _mesh_affine(self, st: "_State", t: int, act: np.ndarray, qt, q) -> None:
+        """Replace the chained affine maps by a fit, from the reference to frame t, to the nearest
+        pinned points of the same reference frame: chaining flow Jacobians drifts, the mesh does not."""
+        c = self.cfg
+        pinned = st.vis[t] & (st.conf[t] >= c.pinned_conf)
+        for r in np.unique(qt[act]):
+            src = np.flatnonzero(pinned & (qt == r))
+            rows = act[(qt[act] == r) & np.all(np.isfinite(st.P[t, act]), 1)]
+            k = min(c.model_neighbours, len(src))
+            if k < 4 or not len(rows):
+                continue
+            d = np.linalg.norm(q[src][None] - q[rows][:, None], axis=-1)
+            d[src[None] == rows[:, None]] = np.inf  # a point does not explain itself
+            near = np.argpartition(d, k - 1, axis=1)[:, :k]
+            x0 = q[src][near] - q[rows][:, None]
+            x1 = st.P[t, src][near] - st.P[t, rows][:, None]
+            dn = np.take_along_axis(d, near, 1)
+            w = np.where(np.isfinite(dn), 1.0 / (dn + np.median(dn[np.isfinite(dn)]) + 1e-3), 0.0)
+            for _ in range(2):
+                b, m = _affine_fit(x0, x1, w, c.model_ridge)
+                res = np.linalg.norm(np.einsum("nij,nkj->nki", m, x0) + b[:, None] - x1, axis=-1)
+                w = w / (1.0 + (res / c.model_outlier_px) ** 2)
+            st.A[rows] = m.astype(np.float32)
+
+    def _pinned(self, m: _patch.Match) -> np.ndarray:
+        c = self.cfg
+        return m.ok & (m.texture >= c.min_texture) & (m.score >= c.ncc_pin) & self._inside(m.pos)
+
+    def _align(self, fs, t, idx, qt, q, A, pred, search, levels) -> _patch.Match:
+        """Align points ``idx`` at ``pred`` in frame t, grouped by reference frame (shared images)."""
+        parts = []
+        order = np.empty(0, np.int64)
+        ok = np.all(np.isfinite(pred), 1)
+        safe = np.where(ok[:, None], pred, q[idx])  # a point with no prediction is scored but never pinned
+        for r in np.unique(qt[idx]):
+            sel = np.flatnonzero(qt[idx] == r)
+            parts.append(_patch.align(fs.grey(r), fs.blurred(r), q[idx[sel]], A[sel], fs.grey(t), fs.blurred(t),
+                                      safe[sel], self.cfg.half_window, search, levels))
+            order = np.concatenate([order, sel])
+        m = _patch.Match(*(np.concatenate([getattr(p, f) for p in parts])[np.argsort(order)]
+                           for f in _patch.Match.__dataclass_fields__))
+        m.ok &= ok
+        return m
+    def _inside(self, p: np.ndarray) -> np.ndarray:
+        lo, hi = self._lo, self._hi
+        with np.errstate(invalid="ignore"):
+            return np.all((p >= lo) & (p <= hi), axis=-1)
+
+    def _flow_jacobian(self, fs: FrameStore, t: int, p: np.ndarray) -> np.ndarray:
+        """(n, 2, 2) local Jacobian of the map x -> x + flow(x) by central differences over
+        ``jacobian_px``, clamped to a sane range so one bad flow sample cannot fold a template."""
+        h = float(self.cfg.jacobian_px)
+        d = np.array([[h, 0], [-h, 0], [0, h], [0, -h]], np.float32)
+        f = fs.sample_flow(t - 1, t, (p[:, None, :] + d[None]).reshape(-1, 2)).reshape(len(p), 4, 2)
+        J = np.empty((len(p), 2, 2), np.float32)
+        J[:, :, 0] = (f[:, 0] - f[:, 1]) / (2 * h)
+        J[:, :, 1] = (f[:, 2] - f[:, 3]) / (2 * h)
+        return np.eye(2, dtype=np.float32)[None] + np.clip(J, -0.3, 0.3)
+
+    def _neighbour_model(self, gone, st: "_State", t) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (n, 2) and linear maps (n, 2, 2) of points ``gone`` from a robust weighted affine
+        fit to the motion, since each was last pinned, of its nearest points pinned in frame t
+        (NaN where fewer than 3 such neighbours exist)."""
+        c = self.cfg
+        P = st.P
+        pred = np.full((len(gone), 2), np.nan, np.float32)
+        M = np.tile(np.eye(2, dtype=np.float32), (len(gone), 1, 1))
+        src = np.flatnonzero(st.vis[t] & (st.conf[t] >= c.pinned_conf))
+        L = st.pinned_at[gone]
+        if len(src) < 3:
+            return pred, M
+        x = P[L, gone]  # (n, 2) where each point was last pinned
+        then = P[L[:, None], src[None]]  # (n, S, 2) the anchors at that time
+        usable = st.vis[L[:, None], src[None]] & np.all(np.isfinite(then), -1)
+        d = np.where(usable, np.linalg.norm(then - x[:, None], axis=-1), np.inf)
+        k = min(c.model_neighbours, len(src))
+        near = np.argpartition(d, k - 1, axis=1)[:, :k]
+        dn = np.take_along_axis(d, near, 1)
+        good = np.isfinite(dn)
+        x0 = np.where(good[..., None], np.take_along_axis(then, near[..., None], 1) - x[:, None], 0.0)
+        x1 = np.where(good[..., None], P[t, src][near] - x[:, None], 0.0)
+        scale = np.nanmedian(np.where(good, dn, np.nan)) if good.any() else 1.0
+        w = np.where(good, 1.0 / (np.where(good, dn, 0.0) + scale + 1e-3), 0.0)
+        for _ in range(2):  # reweight once: neighbours on another surface disagree with the fit
+            b, m = _affine_fit(x0, x1, w, c.model_ridge)
+            r = np.linalg.norm(np.einsum("nij,nkj->nki", m, x0) + b[:, None] - x1, axis=-1)
+            w = w / (1.0 + (r / c.model_outlier_px) ** 2)
+        enough = good.sum(1) >= 3
+        pred[enough] = (x + b)[enough]
+        M[enough] = m[enough]
+        return pred, M
+
+class _State:
+    """Per-point tracking state: positions (working pixels, kept while occluded as predictions),
+    visibility, confidence, current affine map and the frame and map of the last pinning."""
+
+    def __init__(self, T: int, N: int):
+        self.P = np.full((T, N, 2), np.nan, np.float32)
+        self.vis = np.zeros((T, N), bool)
+        self.conf = np.zeros((T, N), np.float32)
+        self.A = np.tile(np.eye(2, dtype=np.float32), (N, 1, 1))
+        self.A_pin = self.A.copy()
+        self.pinned_at = np.full(N, -1, np.int64)
+
+
+def _pick(a: _patch.Match, rows: np.ndarray, b: _patch.Match, use_b: np.ndarray) -> _patch.Match:
+    """Per point, match ``b`` where ``use_b`` else row ``rows`` of match ``a``."""
+    out = {}
+    for f in _patch.Match.__dataclass_fields__:
+        x, y = getattr(a, f)[rows], getattr(b, f)
+        out[f] = np.where(use_b.reshape((-1,) + (1,) * (x.ndim - 1)), y, x)
+    return _patch.Match(**out)
