@@ -38,6 +38,10 @@ def test_tracker_contract(name, clip_and_seq):
         raise
     assert isinstance(tracks, Tracks) and tracks.uv.shape == (16, 400, 2) and tracks.vis.shape == (16, 400)
     assert np.allclose(tracks.uv[0], q) and tracks.vis[0].all()
+    # conf: (T, N) float in [0, 1], 0 wherever the point is not visible, 1 on the query row.
+    assert tracks.conf.shape == (16, 400) and np.issubdtype(tracks.conf.dtype, np.floating)
+    assert np.all((tracks.conf >= 0) & (tracks.conf <= 1)) and np.all(tracks.conf[~tracks.vis] == 0)
+    assert np.allclose(tracks.conf[0], 1.0)
     gt = seq.ground_truth_tracks(q)
     both = tracks.vis & gt["vis"]
     assert both.mean() > 0.7

@@ -87,6 +87,9 @@ def cmd_backends(args: argparse.Namespace) -> int:
             state = "available" if not hint else f"unavailable ({hint})"
             auto = "" if e.auto_priority is None else f" [auto {e.auto_priority}]"
             print(f"  {e.name:12s} {state}{auto}  {e.summary}")
+        order = reg.auto_order()
+        if order:
+            print(f"  auto -> {order[0].name} (the available backend with the lowest auto priority)")
     return 0
 
 
@@ -114,7 +117,7 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--out", type=Path, required=True, help="output folder")
     pr.add_argument("--config", type=Path, help="JSON or TOML config (any subset; see `traceforge config`)")
     pr.add_argument("--pose", help="depth/pose backend: auto, sensor, colmap, vggt, or none for 2D only (see `traceforge backends`)")
-    pr.add_argument("--tracker", help="tracker: auto, lk, cotracker3")
+    pr.add_argument("--tracker", help="tracker: auto, flowlk, lk, cotracker3 (see `traceforge backends`)")
     pr.add_argument("--chunking", choices=["events", "fixed"],
                     help="chunks without sidecar segments: motion events (default) or fixed windows of chunk.window frames")
     pr.add_argument("--jobs", type=int, default=1, help="inputs processed in parallel (processes)")

@@ -167,9 +167,9 @@ class TrackConfig:
     """flowlk: correlation with the warped reference above which the aligned position wins."""
     ncc_occluded: float = 0.4
     """flowlk: a textured point matching its reference below this, sharp and blurred, is occluded."""
-    flat_mean_change: float = 25.0
+    flat_mean_change: float = 60.0
     """flowlk: a texture-poor patch whose mean grey level moved by more than this is covered."""
-    flat_sd_rise: float = 10.0
+    flat_sd_rise: float = 30.0
     """flowlk: ... or whose grey-level spread rose by more than this (texture it never had)."""
     carried_conf: float = 0.3
     """flowlk: ``conf`` of a visible point carried by flow or neighbours rather than its own texture."""
@@ -178,9 +178,13 @@ class TrackConfig:
     model_neighbours: int = 8
     """flowlk: pinned neighbours of the local affine model that predicts a point that is not visible."""
     model_ridge: float = 0.1
-    """flowlk: pull of that affine fit towards a pure translation (few or collinear neighbours)."""
-    model_outlier_px: float = 2.0
-    """flowlk: residual scale, working pixels, past which a neighbour is down-weighted in that fit."""
+    """flowlk: pull of the mesh's affine fits towards a pure translation (few or collinear neighbours)."""
+    model_outlier_px: float = 3.0
+    """flowlk: RANSAC threshold of the motion model's homography and residual scale of the mesh's
+    affine fits, working pixels."""
+    model_reach_px: float = 20.0
+    """flowlk: softening distance, working pixels, of the inverse-square weights that spread pinned
+    points' residuals from the homography to their neighbours."""
 
 
 @dataclass

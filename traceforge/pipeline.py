@@ -101,6 +101,7 @@ def process_clip(clip: Clip, info: SourceInfo, cfg: Config, tracker, camera, no_
         "frames": clip.indices.astype(np.int64),
         "uv": tracks.uv.astype(np.float32),
         "vis": tracks.vis,
+        "conf": np.clip(np.asarray(tracks.conf, np.float32), 0.0, 1.0),
         "uvz_ref": uvz.astype(np.float32),
         "cam_from_ref": poses.astype(np.float64),
     }

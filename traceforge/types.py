@@ -136,7 +136,7 @@ class ChunkResult:
     mode: str  # "3d" or "2d"
     trace: np.ndarray  # (400, 32, 3) float32 u, v, Z in the reference camera
     valid: np.ndarray  # (400, 32) bool
-    raw: dict[str, np.ndarray]  # frames, uv, vis, uvz_ref, cam_from_ref
+    raw: dict[str, np.ndarray]  # frames, uv, vis, conf, uvz_ref, cam_from_ref
     ref_rgb: np.ndarray  # (H, W, 3)
     ref_depth: np.ndarray | None  # (H, W) metres
     K: np.ndarray | None

@@ -30,6 +30,8 @@ def test_cotracker_tracks_match_ground_truth(scene, W, H):
     tr = CoTrackerBackend(Config(), model=CoTrackerStandIn(seq, noise_px=0.2)).track(make_clip(seq), q)
     assert tr.tracker == "cotracker3" and tr.uv.shape == (16, 400, 2) and tr.vis.shape == (16, 400)
     assert np.array_equal(tr.uv[0], q) and tr.vis[0].all()
+    # The upstream predictor's visibility is boolean: conf is 1.0 where visible and 0 elsewhere.
+    assert tr.conf.shape == (16, 400) and np.array_equal(tr.conf, tr.vis.astype(np.float32))
     gt = seq.ground_truth_tracks(q)
     both = tr.vis & gt["vis"]
     assert both.mean() > 0.7 and (tr.vis == gt["vis"]).mean() > 0.95

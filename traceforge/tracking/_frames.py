@@ -84,6 +84,8 @@ class FrameStore:
 
     def sample_flow(self, a: int, b: int, uv: np.ndarray) -> np.ndarray:
         """Flow a->b (N, 2) at working-pixel positions ``uv`` (bilinear, border replicated)."""
+        if not len(uv):
+            return np.zeros((0, 2), np.float32)
         f = self.flow(a, b)
         s = self.flow_scale
         m = to_work(uv.astype(np.float32), s).reshape(-1, 1, 2)

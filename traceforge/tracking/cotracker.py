@@ -5,7 +5,8 @@ Mapping to upstream: the clip becomes ``video`` (1, T, 3, H, W) float in 0..255 
 resizes the video to its ``interp_shape`` with ``align_corners=True`` and scales coordinates by
 ``(W' - 1) / (W - 1)``, i.e. pixel centres at integers, the same convention as TraceForge, and it
 returns ``pred_tracks`` (1, T, N, 2) in the input video's pixels and ``pred_visibility`` (1, T, N)
-(thresholded at 0.9). Row 0 of the result is set to the queries exactly; points outside the image
+(thresholded at 0.9), which becomes ``conf`` 1.0 where visible (soft visibility, if a model gives it,
+is passed through as ``conf``). Row 0 of the result is set to the queries exactly; points outside the image
 are not visible.
 
 A checkpoint whose file name contains "online" (``scaled_online.pth``) runs the online predictor
@@ -79,16 +80,22 @@ class CoTrackerBackend:
                 tr, vi = model(video, queries=q)
         uv = np.full((T, N, 2), np.nan, np.float32)
         vis = np.zeros((T, N), bool)
+        conf = np.zeros((T, N), np.float32)
         n = min(T, tr.shape[1])
         uv[:n] = tr[0, :n].float().cpu().numpy()
-        vis[:n] = vi[0, :n].cpu().numpy().astype(bool)
+        v = vi[0, :n].cpu().numpy()
+        vis[:n] = v.astype(bool)
+        # Upstream's predictors return visibility already thresholded (bool): conf is then 1.0 where
+        # visible. A model that returns soft visibility (0..1) gives it as the confidence.
+        conf[:n] = 1.0 if v.dtype == bool else np.clip(v.astype(np.float32), 0.0, 1.0)
         uv[0] = queries
         vis[0] = True
         finite = np.all(np.isfinite(uv), -1)
         inside = finite & (uv[..., 0] >= 0) & (uv[..., 1] >= 0) & (uv[..., 0] <= W - 1) & (uv[..., 1] <= H - 1)
         vis &= inside
         vis[0] = True
-        return Tracks(uv=uv, vis=vis, tracker="cotracker3")
+        conf[0] = 1.0
+        return Tracks(uv=uv, vis=vis, tracker="cotracker3", conf=np.where(vis, conf, 0.0).astype(np.float32))
 
     @staticmethod
     def _online(model, video, q):

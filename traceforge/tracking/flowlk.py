@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import logging
 
+import cv2
 import numpy as np
 
 from ..config import Config
@@ -70,7 +71,7 @@ def _affine_fit(x0: np.ndarray, x1: np.ndarray, w: np.ndarray, ridge: float) -> 
 
 @TRACKERS.register("flowlk", auto_priority=90)
 class FlowLKTracker:
-    """CPU: DIS flow carries every point, affine reference alignment pins it; occlusion needs evidence."""
+    """The CPU default: dense flow carries every point, affine reference LK pins it, re-found after occlusion."""
 
     def __init__(self, cfg: Config):
         self.cfg = cfg.track
@@ -89,7 +90,6 @@ class FlowLKTracker:
         for t in range(T):
             new = np.flatnonzero(qt == t)
             st.P[t, new], st.vis[t, new], st.conf[t, new] = q[new], True, 1.0
-            st.pinned_at[new] = t
             act = np.flatnonzero(qt < t)
             if len(act):
                 self._step(fs, t, act, qt, q, st)
@@ -109,28 +109,30 @@ class FlowLKTracker:
         f_pred = prev.copy()
         f_pred[known] = prev[known] + fs.sample_flow(t - 1, t, prev[known])
         A_f = st.A[act].copy()
-        A_f[known] = self._flow_jacobian(fs, t, prev[known]) @ A_f[known]
+        if known.any():
+            A_f[known] = self._flow_jacobian(fs, t, prev[known]) @ A_f[known]
         m1 = self._align(fs, t, act, qt, q, A_f, f_pred, c.search_px, 0)
         pin1 = self._pinned(m1) & known
         st.P[t, act[pin1]], st.A[act[pin1]] = m1.pos[pin1], A_f[pin1]
         st.vis[t, act[pin1]], st.conf[t, act[pin1]] = True, np.clip(m1.score[pin1], 0, 1)
-        st.pinned_at[act[pin1]] = t
         rest = np.flatnonzero(~pin1)
         if not len(rest):
             return
         k = act[rest]
-        m_pred, M = self._neighbour_model(k, st, t)
-        A_m = M @ st.A_pin[k]
+        # The camera's homography plus interpolated residuals of the pinned points: drift-free.
+        # Measured and dropped: a local affine model of the nearest pinned points as a second
+        # hypothesis (verified by its match score) let false matches pin on fr1_rpy (delta_avg 0.64
+        # against 0.70), and the flow alone for carried points drifts (0.61).
+        m_pred, A_m = self._neighbour_model(k, st, t, qt, q)
         m2 = self._align(fs, t, k, qt, q, A_m, m_pred, c.refind_px, 1)
-        pin2 = self._pinned(m2) & np.all(np.isfinite(m_pred), 1)
+        has_m = np.all(np.isfinite(m_pred), 1)
+        pin2 = self._pinned(m2) & has_m
         was = st.vis[t - 1, k]
-        # Not pinned: the point follows its neighbours (measured: on synthetic texture-poor faces and
-        # near occluders that beats the flow, which is smooth across motion boundaries); the flow
-        # carries it only where there are too few pinned neighbours (heavy blur).
-        use_flow = ~np.all(np.isfinite(m_pred), 1) & np.all(np.isfinite(f_pred[rest]), 1)
-        pos = np.where(pin2[:, None], m2.pos, np.where(use_flow[:, None], f_pred[rest], m_pred))
-        A_new = np.where(pin2[:, None, None], A_m, np.where(use_flow[:, None, None], A_f[rest], A_m))
-        m = _pick(m1, rest, m2, ~use_flow | pin2)
+        fp = f_pred[rest]
+        use_flow = ~has_m & np.all(np.isfinite(fp), 1)  # too few pinned points for a model
+        pos = np.where(pin2[:, None], m2.pos, np.where(use_flow[:, None], fp, m_pred))
+        A_new = np.where(use_flow[:, None, None], A_f[rest], A_m)
+        m = _pick(m1, rest, m2, ~use_flow)
         textured = m.texture >= c.min_texture
         evidence = np.where(textured, (m.score < c.ncc_occluded) & (m.score_blur < c.ncc_occluded),
                             (m.mean_change > c.flat_mean_change) | (m.sd_rise > c.flat_sd_rise))
@@ -139,9 +141,6 @@ class FlowLKTracker:
         st.P[t, k], st.A[k] = pos, A_new
         st.vis[t, k] = seen
         st.conf[t, k] = np.where(pin2, np.clip(m2.score, 0, 1), c.carried_conf) * seen
-        st.pinned_at[k[pin2]] = t
-        st.A_pin[act[pin1]] = A_f[pin1]
-        st.A_pin[k[pin2]] = A_m[pin2]
 
     def _mesh_affine(self, st: "_State", t: int, act: np.ndarray, qt, q) -> None:
         """Replace the chained affine maps by a fit, from the reference to frame t, to the nearest
@@ -202,50 +201,63 @@ class FlowLKTracker:
         J[:, :, 1] = (f[:, 2] - f[:, 3]) / (2 * h)
         return np.eye(2, dtype=np.float32)[None] + np.clip(J, -0.3, 0.3)
 
-    def _neighbour_model(self, gone, st: "_State", t) -> tuple[np.ndarray, np.ndarray]:
-        """Positions (n, 2) and linear maps (n, 2, 2) of points ``gone`` from a robust weighted affine
-        fit to the motion, since each was last pinned, of its nearest points pinned in frame t
-        (NaN where fewer than 3 such neighbours exist)."""
+    def _neighbour_model(self, gone, st: "_State", t, qt, q) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (n, 2) and linear maps (n, 2, 2) of points ``gone`` from the points pinned in
+        frame t that share their reference frame: a RANSAC homography reference -> t (the camera's
+        motion over a static scene, exact for rotation) plus the residuals of the nearest pinned
+        points, interpolated (objects that move on their own, parallax). NaN where too few."""
         c = self.cfg
-        P = st.P
         pred = np.full((len(gone), 2), np.nan, np.float32)
         M = np.tile(np.eye(2, dtype=np.float32), (len(gone), 1, 1))
-        src = np.flatnonzero(st.vis[t] & (st.conf[t] >= c.pinned_conf))
-        L = st.pinned_at[gone]
-        if len(src) < 3:
-            return pred, M
-        x = P[L, gone]  # (n, 2) where each point was last pinned
-        then = P[L[:, None], src[None]]  # (n, S, 2) the anchors at that time
-        usable = st.vis[L[:, None], src[None]] & np.all(np.isfinite(then), -1)
-        d = np.where(usable, np.linalg.norm(then - x[:, None], axis=-1), np.inf)
-        k = min(c.model_neighbours, len(src))
-        near = np.argpartition(d, k - 1, axis=1)[:, :k]
-        dn = np.take_along_axis(d, near, 1)
-        good = np.isfinite(dn)
-        x0 = np.where(good[..., None], np.take_along_axis(then, near[..., None], 1) - x[:, None], 0.0)
-        x1 = np.where(good[..., None], P[t, src][near] - x[:, None], 0.0)
-        scale = np.nanmedian(np.where(good, dn, np.nan)) if good.any() else 1.0
-        w = np.where(good, 1.0 / (np.where(good, dn, 0.0) + scale + 1e-3), 0.0)
-        for _ in range(2):  # reweight once: neighbours on another surface disagree with the fit
-            b, m = _affine_fit(x0, x1, w, c.model_ridge)
-            r = np.linalg.norm(np.einsum("nij,nkj->nki", m, x0) + b[:, None] - x1, axis=-1)
-            w = w / (1.0 + (r / c.model_outlier_px) ** 2)
-        enough = good.sum(1) >= 3
-        pred[enough] = (x + b)[enough]
-        M[enough] = m[enough]
+        pinned = st.vis[t] & (st.conf[t] >= c.pinned_conf)
+        for r in np.unique(qt[gone]):
+            rows = np.flatnonzero(qt[gone] == r)
+            src = np.flatnonzero(pinned & (qt == r))
+            if len(src) < 8:
+                continue
+            H, _ = cv2.findHomography(q[src].astype(np.float64), st.P[t, src].astype(np.float64), cv2.RANSAC,
+                                      c.model_outlier_px)
+            if H is None:
+                continue
+            x = q[gone[rows]].astype(np.float64)
+            res = st.P[t, src] - _homography(H, q[src])
+            d = np.linalg.norm(q[src][None] - x[:, None], axis=-1)
+            k = min(c.model_neighbours, len(src))
+            near = np.argpartition(d, k - 1, axis=1)[:, :k]
+            dn = np.take_along_axis(d, near, 1)
+            w = 1.0 / (dn + c.model_reach_px) ** 2
+            rn = res[near]  # (n, k, 2)
+            # Neighbours on another object (a hand passing a still background point) disagree with
+            # the majority: down-weight residuals far from the neighbourhood's median.
+            dev = np.linalg.norm(rn - np.median(rn, axis=1, keepdims=True), axis=-1)
+            w = w / (1.0 + (dev / c.model_outlier_px) ** 2)
+            corr = np.einsum("nk,nki->ni", w, rn) / w.sum(1, keepdims=True)
+            pred[rows] = _homography(H, x) + corr
+            M[rows] = _homography_jacobian(H, x)
         return pred, M
 
 class _State:
     """Per-point tracking state: positions (working pixels, kept while occluded as predictions),
-    visibility, confidence, current affine map and the frame and map of the last pinning."""
+    visibility, confidence and current affine map (reference offsets -> current offsets)."""
 
     def __init__(self, T: int, N: int):
         self.P = np.full((T, N, 2), np.nan, np.float32)
         self.vis = np.zeros((T, N), bool)
         self.conf = np.zeros((T, N), np.float32)
         self.A = np.tile(np.eye(2, dtype=np.float32), (N, 1, 1))
-        self.A_pin = self.A.copy()
-        self.pinned_at = np.full(N, -1, np.int64)
+
+
+def _homography(H: np.ndarray, x: np.ndarray) -> np.ndarray:
+    p = np.concatenate([x, np.ones((len(x), 1))], 1) @ H.T
+    return (p[:, :2] / p[:, 2:]).astype(np.float32)
+
+
+def _homography_jacobian(H: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """(n, 2, 2) derivative of the homography at points x: the local affine change of a patch."""
+    p = np.concatenate([x, np.ones((len(x), 1))], 1) @ H.T
+    w = p[:, 2, None, None]
+    J = H[None, :2, :2] / w - (p[:, :2, None] / w) * H[None, 2:3, :2] / w
+    return J.astype(np.float32)
 
 
 def _pick(a: _patch.Match, rows: np.ndarray, b: _patch.Match, use_b: np.ndarray) -> _patch.Match:

@@ -37,7 +37,7 @@ def lk_step(a: np.ndarray, b: np.ndarray, p: np.ndarray, win: int, levels: int, 
 
 @TRACKERS.register("lk", auto_priority=100)
 class LKTracker:
-    """OpenCV pyramidal Lucas-Kanade, forward-backward checked, re-anchored on the reference frame."""
+    """OpenCV pyramidal Lucas-Kanade, forward-backward checked, re-anchored; a point dies at its first miss."""
 
     def __init__(self, cfg: Config):
         self.cfg = cfg.track

@@ -1,0 +1,108 @@
+"""The CPU default tracker on real footage.
+
+TUM fr1_rpy (static desk, fast hand-held rotation) against ground-truth 2D tracks from its depth and
+motion capture (:mod:`tum_tracks`), scored as TAP-Vid does (:mod:`tapvid`) per 48-frame chunk; and
+the static-camera clips, where a background point's patch that nothing covers must stay put."""
+
+from __future__ import annotations
+
+import logging
+
+import cv2
+import numpy as np
+import pytest
+
+from traceforge import geometry as geo
+from traceforge.config import Config
+from traceforge.io import open_source
+from traceforge.registry import TRACKERS
+from traceforge.types import Chunk, Clip
+
+from tapvid import tapvid_metrics
+from tum_tracks import TumGroundTruth
+
+pytestmark = pytest.mark.real
+log = logging.getLogger(__name__)
+WINDOW = 48
+
+
+def chunks(frames: np.ndarray):
+    for a in range(0, len(frames), WINDOW):
+        b = min(a + WINDOW, len(frames))
+        if b - a >= Config().chunk.min_frames:
+            yield a, b, Clip(chunk=Chunk(0, a, b), frames=frames[a:b], depth=None, indices=np.arange(a, b),
+                             fps=30.0)
+
+
+def end_frame(vis: np.ndarray) -> int:
+    """The chunk's last frame with at least 10% of the grid in view: under the fast rotation every
+    point of some chunks leaves the view before the chunk ends."""
+    return int(np.flatnonzero(vis.sum(1) >= 0.1 * vis.shape[1]).max())
+
+
+def score_fr1_rpy(folder, name: str) -> list[dict]:
+    src = open_source(folder)  # as the pipeline reads it: the sidecar's distortion removed
+    frames = np.stack([f.rgb for f in src.frames()])
+    gt = TumGroundTruth(folder, src.info.K, np.asarray(src.info.extra["dist_removed"]))
+    src.close()
+    q = geo.grid_points(frames.shape[2], frames.shape[1], 20)
+    rows = []
+    for a, b, clip in chunks(frames):
+        tr = TRACKERS.create(name, Config()).track(clip, q)
+        g = gt.tracks(a, b, q)
+        m = tapvid_metrics(tr.uv, tr.vis, g["uv"], g["vis"], frames.shape[2], g["known"])
+        gv = g["vis"] & g["known"]
+        e = end_frame(gv)
+        m.update(start=a, end=b, end_frame=a + e, at_end=float(tr.vis[e][gv[e]].mean()),
+                 in_view=int(gv[1:].sum()), tracked_pairs=int((tr.vis & gv)[1:].sum()),
+                 end_pairs=int(gv[e].sum()), end_tracked=int((tr.vis[e] & gv[e]).sum()))
+        rows.append(m)
+        log.info("fr1_rpy %s [%d, %d): tracked %.2f, at end (frame %d) %.2f, delta_avg %.3f, AJ %.3f, "
+                 "OA %.3f, median %.1f px", name, a, b, m["tracked"], a + e, m["at_end"], m["delta_avg"],
+                 m["aj"], m["oa"], m["median_px"])
+    return rows
+
+
+def test_fr1_rpy_against_mocap_ground_truth(shared_data):
+    folder = shared_data / "real" / "tum_fr1_rpy"
+    rows = score_fr1_rpy(folder, "flowlk")
+    assert len(rows) == 4
+    tracked = sum(r["tracked_pairs"] for r in rows) / sum(r["in_view"] for r in rows)
+    at_end = sum(r["end_tracked"] for r in rows) / sum(r["end_pairs"] for r in rows)
+    delta = float(np.mean([r["delta_avg"] for r in rows]))
+    # Measured: tracked 0.83-0.99 per chunk (0.94 over all), at end 0.55-1.00, delta_avg
+    # 0.67-0.74 (0.71 mean), AJ 0.49-0.63, OA 0.93-0.96; lk: 0.10-0.33, 0.00-0.02, 0.07-0.26.
+    # Must hold 0.85 / 0.75 / 0.70; goal 0.95 / 0.90 / 0.80 (the ground truth's ceiling is ~0.83).
+    assert tracked >= 0.85 and at_end >= 0.75 and delta >= 0.70, rows
+    assert all(r["tracked"] >= 0.8 and r["delta_avg"] >= 0.65 and r["oa"] >= 0.9 for r in rows), rows
+    lk = score_fr1_rpy(folder, "lk")
+    assert all(r["delta_avg"] >= l["delta_avg"] + 0.3 for r, l in zip(rows, lk))
+
+
+@pytest.mark.parametrize("name", ["03_blocks.mp4", "pstudio.mp4"])
+def test_static_camera_background_stays_put(shared_data, name):
+    """A static camera: where a grid point's 15x15 patch matches the reference frame's (mean grey
+    difference under 6: nothing covers it), the point must be visible and within 1 px of its start."""
+    src = open_source(shared_data / "real" / name)
+    frames = np.stack([f.rgb for f in src.frames()])
+    src.close()
+    T, H, W = frames.shape[:3]
+    q = geo.grid_points(W, H, 20)
+    r = 7
+    ui = np.clip(np.rint(q[:, 0]).astype(int), r, W - r - 1)
+    vi = np.clip(np.rint(q[:, 1]).astype(int), r, H - r - 1)
+    vis_unc, near_unc = [], []
+    for a, b, clip in chunks(frames):
+        tr = TRACKERS.create("flowlk", Config()).track(clip, q)
+        g = np.stack([cv2.cvtColor(f, cv2.COLOR_RGB2GRAY).astype(np.float32) for f in clip.frames])
+        patches = np.stack([g[:, v - r: v + r + 1, u - r: u + r + 1] for u, v in zip(ui, vi)], 1)
+        uncovered = np.abs(patches - patches[:1]).mean((2, 3)) < 6.0
+        moved = np.linalg.norm(np.nan_to_num(tr.uv, nan=1e6) - q[None], axis=-1)
+        vis_unc.append(tr.vis[uncovered].mean())
+        near_unc.append((moved[uncovered] <= 1.0).mean())
+        log.info("%s [%d, %d): uncovered pairs %.2f, visible there %.3f, within 1 px %.3f", name, a, b,
+                 uncovered.mean(), vis_unc[-1], near_unc[-1])
+    # Measured: visible 0.994-1.000 per chunk; within 1 px 0.96-0.99 (03_blocks), 0.79-0.97
+    # (pstudio: texture-poor studio walls carried next to the moving people).
+    assert min(vis_unc) >= 0.98
+    assert min(near_unc) >= (0.95 if name == "03_blocks.mp4" else 0.75) and np.mean(near_unc) >= 0.85

@@ -1,0 +1,96 @@
+"""The CPU default tracker (flowlk) against the synthetic scene's exact ground truth: texture-poor
+walls and box faces, a box that slides while turning 30 degrees, and a pole that sweeps in front of
+the table. Figures measured at this commit are in the comments; the issue's goals where not met."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from traceforge import geometry as geo
+from traceforge.config import Config
+from traceforge.registry import TRACKERS
+from traceforge.tracking._frames import FrameStore, work_scale
+from traceforge.types import Chunk, Clip
+
+W, H, T = 320, 240, 48
+
+
+@pytest.fixture(scope="module")
+def hard(scene):
+    seq = scene(width=W, height=H, n_frames=T, camera="orbit", object_motion=[(4, 40)], turn_deg=30.0,
+                plain=True, occluder=(8, 40), seed=7)
+    q = geo.grid_points(W, H, 20)
+    clip = Clip(chunk=Chunk(0, 0, T), frames=seq.rgb, depth=None, indices=np.arange(T), fps=seq.fps)
+    return seq, q, clip, seq.ground_truth_tracks(q)
+
+
+def reappeared(tr, gt, max_frames: int = 3, tol_px: float = 2.0) -> tuple[int, int]:
+    """(re-found, occlusions ending in view): a point is re-found when it is visible and within
+    ``tol_px`` of the truth within ``max_frames`` frames of reappearing."""
+    err = np.linalg.norm(np.nan_to_num(tr.uv, nan=1e6) - gt["uv"], axis=-1)
+    inview = np.all((gt["uv"] >= 0) & (gt["uv"] <= [W - 1, H - 1]), -1)
+    ends = gt["vis"][1:] & ~gt["vis"][:-1] & inview[:-1]  # covered in t-1, visible in t
+    found = 0
+    for t, n in zip(*np.nonzero(ends)):
+        w = slice(t + 1, min(t + 1 + max_frames, T))
+        found += bool((tr.vis[w, n] & (err[w, n] < tol_px)).any())
+    return found, int(ends.sum())
+
+
+def test_flowlk_on_the_hard_scene(hard):
+    seq, q, clip, gt = hard
+    tr = TRACKERS.create("flowlk", Config()).track(clip, q)
+    assert tr.tracker == "flowlk" and tr.uv.shape == (T, 400, 2) and np.array_equal(tr.uv[0], q)
+    err = np.linalg.norm(np.nan_to_num(tr.uv, nan=1e6) - gt["uv"], axis=-1)
+    both = tr.vis & gt["vis"]
+    assert np.median(err[both]) <= 0.5  # measured 0.06 px (goal 0.5)
+    static = both & (gt["object"] == 0)[None]
+    assert np.median(err[static]) <= 0.15  # static points stay drift-free (0.05 px; lk 0.22)
+    pinned = both & (tr.conf >= 0.5)
+    assert np.percentile(err[pinned], 90) <= 1.0  # points held by their own texture: 0.5 px
+    assert np.median(err[both & ~pinned]) > np.median(err[pinned])  # conf tells the two apart
+    agree = (tr.vis == gt["vis"]).mean()
+    assert agree >= 0.90  # measured 0.92 (goal 0.95; the plain walls' carried points cost most)
+    found, n = reappeared(tr, gt)
+    assert n > 100 and found / n >= 0.6  # measured 0.65 (goal 0.90)
+    lk = TRACKERS.create("lk", Config()).track(clip, q)
+    assert tr.vis[gt["vis"]].mean() >= lk.vis[gt["vis"]].mean() + 0.4  # 0.93 against 0.41
+    assert reappeared(lk, gt)[0] < found
+
+
+def test_moving_box_points_that_pin_are_exact(hard):
+    """The turning box: measured 32 px median at chunk end over all its points (goal 1 px): points
+    that lose their own match are then placed by the background's motion. Where the box's own
+    texture pins them (affine-warped reference), they are sub-pixel."""
+    seq, q, clip, gt = hard
+    tr = TRACKERS.create("flowlk", Config()).track(clip, q)
+    box = gt["moving"]
+    err = np.linalg.norm(np.nan_to_num(tr.uv, nan=1e6) - gt["uv"], axis=-1)
+    pinned = tr.vis & gt["vis"] & (tr.conf >= 0.5) & box[None]
+    assert pinned[T // 2:].sum() >= 50 and np.median(err[pinned]) <= 0.5
+
+
+def test_queries_from_several_frames_share_the_clip_cache(hard):
+    """(N, 3) queries (t, u, v): a grid started at frame 16 gives the same tracks as tracking the
+    clip cut at frame 16, and the second grid reuses the flow the first one computed."""
+    seq, q, clip, gt = hard
+    clip = Clip(chunk=clip.chunk, frames=clip.frames, depth=None, indices=clip.indices, fps=clip.fps)
+    cfg = Config()
+    tracker = TRACKERS.create("flowlk", cfg)
+    tracker.track(clip, q)
+    store = FrameStore.of(clip, work_scale((W, H), cfg.track.work_size), cfg.track.flow_scale,
+                          cfg.track.flow_preset)
+    flows = dict(store._flow)
+    assert len(flows) == T - 1
+    q3 = np.concatenate([np.c_[np.zeros(len(q)), q], np.c_[np.full(len(q), 16), q]])
+    both = tracker.track(clip, q3)
+    assert all(store._flow[k] is v for k, v in flows.items())  # nothing recomputed
+    late = both.uv[:, 400:]
+    assert np.all(np.isnan(late[:16])) and not both.vis[:16, 400:].any()
+    cut = Clip(chunk=Chunk(0, 16, T), frames=clip.frames[16:], depth=None, indices=clip.indices[16:], fps=clip.fps)
+    alone = tracker.track(cut, q)
+    assert np.array_equal(both.vis[16:, 400:], alone.vis)
+    assert np.allclose(late[16:], alone.uv, atol=1e-4, equal_nan=True)
+    with pytest.raises(ValueError):
+        tracker.track(clip, np.c_[np.full(len(q), T), q])
