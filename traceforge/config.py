@@ -157,12 +157,12 @@ class TrackConfig:
     search_px: int = 4
     """flowlk: how far, working pixels, the alignment may move a point from its flow prediction."""
     refind_px: int = 8
-    """flowlk: ... and from its neighbour-model prediction (re-finding after occlusion or a miss)."""
+    """flowlk: ... and from its motion-model prediction (re-finding after occlusion or a miss)."""
     jacobian_px: float = 4.0
     """flowlk: spacing, working pixels, of the flow samples that give a patch's local affine change."""
     min_texture: float = 4.0
     """flowlk: smaller structure-tensor eigenvalue (grey levels^2 per pixel) a reference patch needs to
-    be aligned by its own texture; below it the point is carried by the flow."""
+    be aligned by its own texture; below it the point is carried (motion model, else the flow)."""
     ncc_pin: float = 0.75
     """flowlk: correlation with the warped reference above which the aligned position wins."""
     ncc_occluded: float = 0.4
@@ -174,9 +174,10 @@ class TrackConfig:
     carried_conf: float = 0.3
     """flowlk: ``conf`` of a visible point carried by flow or neighbours rather than its own texture."""
     pinned_conf: float = 0.5
-    """flowlk: points at or above this ``conf`` anchor the neighbour model that re-finds lost points."""
+    """flowlk: points at or above this ``conf`` (pinned by their own texture) anchor the motion model."""
     model_neighbours: int = 8
-    """flowlk: pinned neighbours of the local affine model that predicts a point that is not visible."""
+    """flowlk: nearest pinned points whose residuals from the homography place a point that did not pin,
+    and whose positions give each point's affine map (the mesh)."""
     model_ridge: float = 0.1
     """flowlk: pull of the mesh's affine fits towards a pure translation (few or collinear neighbours)."""
     model_outlier_px: float = 3.0

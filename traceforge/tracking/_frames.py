@@ -1,8 +1,9 @@
 """Per-frame work shared by every query grid tracked through one clip, cached in ``clip.cache``.
 
-Grey frames at the working resolution and dense DIS flow
-between consecutive frames are computed once per clip on first use, so a second ``track`` call on
-the same clip (another query grid, the sensor backend's anchor tracks) reuses them.
+Grey frames at the working resolution, their blurred copies and dense DIS flow between consecutive
+frames are computed once per clip on first use, so a second ``track`` call on the same clip (another
+query grid, e.g. one started at a later frame) reuses them. The full-resolution grey conversion is
+the one every tracking stage shares (:func:`traceforge.tracking.lk.gray_frames`).
 """
 
 from __future__ import annotations
@@ -35,6 +36,8 @@ class FrameStore:
     """Lazily computed per-frame data of one clip at one working scale."""
 
     def __init__(self, clip: Clip, scale: float, flow_scale: float, preset: str):
+        if preset not in _PRESETS:
+            raise ValueError(f"track.flow_preset {preset!r}: expected one of {', '.join(_PRESETS)}")
         self.clip, self.scale, self.flow_scale = clip, scale, flow_scale
         self.preset = preset
         self._grey: dict[int, np.ndarray] = {}

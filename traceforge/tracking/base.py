@@ -19,10 +19,13 @@ class Tracker(Protocol):
     def __init__(self, cfg: Config) -> None: ...
 
     def track(self, clip: Clip, queries: np.ndarray) -> Tracks:
-        """``queries`` (N, 2) pixels in frame 0 -> :class:`Tracks` with ``uv`` (T, N, 2), ``vis`` (T, N).
+        """``queries`` (N, 2) pixels in frame 0 -> :class:`Tracks` with ``uv`` (T, N, 2), ``vis`` (T, N)
+        and ``conf`` (T, N) in [0, 1] (0 where not visible).
 
-        Row 0 of ``uv`` equals ``queries``; a point that is lost or occluded has ``vis`` False (its
-        ``uv`` may be NaN there).
+        Row 0 of ``uv`` equals ``queries``; a point that is out of view or occluded has ``vis`` False
+        (its ``uv`` may be NaN there). ``flowlk`` also takes (N, 3) rows ``(t, u, v)``: point k starts
+        at frame t (row t equals its query; NaN and not visible before), and grids of several start
+        frames share the clip's cached per-frame work.
         """
         ...
 

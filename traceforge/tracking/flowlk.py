@@ -1,6 +1,6 @@
 """The CPU default tracker: dense flow carries every point, reference alignment pins it down.
 
-Per frame t and point (all steps batched over the points; see ``docs`` in the README):
+Per frame t and point (all steps batched over the points; the README's tracker section has figures):
 
 1. **Carry.** A point seen in frame t-1 moves by the DIS dense flow t-1 -> t at its position, and its
    affine map ``A`` (reference offsets -> current offsets) by the flow's local Jacobian. Dense flow
@@ -14,11 +14,14 @@ Per frame t and point (all steps batched over the points; see ``docs`` in the RE
    matches its reference at neither scale, or a texture-poor point whose patch changed to something
    else (a new mean or new texture). Blur and flatness alone are not evidence. ``conf`` says how the
    position was held: the match score when pinned by its own texture, ``carried_conf`` when carried.
-4. **Re-find.** A point that did not pin at its flow prediction is predicted again by a robust local
-   affine fit to its nearest pinned neighbours (the grid is a mesh: their motion since the point was
-   last pinned), which the flow cannot give near an occluder (it drags points along with it), and
-   aligned there with a wider search. A point that is not visible comes back as soon as it matches
-   its reference (or, texture-poor, as soon as its patch looks like itself again).
+4. **Re-find.** A point that did not pin at its flow prediction is placed by the motion of the pinned
+   points: a RANSAC homography reference -> t plus their residuals, interpolated from the nearest
+   ones with a robust weight (the grid is a mesh). That is drift-free, and right where the flow is
+   not (texture-poor regions under fast rotation; near an occluder, which drags the flow along). It
+   is aligned there with a wider search; a point that is not visible comes back as soon as it
+   matches its reference (or, texture-poor, as soon as its patch looks like itself again).
+5. **Mesh.** Each point's affine map is refitted to its nearest pinned neighbours (reference ->
+   frame t), so templates follow rotation and foreshortening without the drift of chained Jacobians.
 
 Queries may be (N, 2) pixels in frame 0 or (N, 3) rows ``(t, u, v)``: a point starts at its own
 frame and is tracked forwards (NaN and not visible before it). Per-frame grey images and flow live
@@ -98,6 +101,8 @@ class FlowLKTracker:
         inside = self._inside(st.P)
         uv[~inside] = np.nan
         vis = st.vis & inside
+        log.debug("flowlk: %d points, %d frames: %.0f%% of active pairs visible, %.0f%% pinned", N, T,
+                  100 * vis[qt[None] <= np.arange(T)[:, None]].mean(), 100 * (st.conf >= c.pinned_conf).mean())
         for k in range(N):  # the query rows are the queries, exactly
             uv[qt[k], k] = quv[k]
         return Tracks(uv=uv.astype(np.float32), vis=vis, tracker="flowlk", conf=np.where(vis, st.conf, 0.0))
@@ -123,7 +128,7 @@ class FlowLKTracker:
         # Measured and dropped: a local affine model of the nearest pinned points as a second
         # hypothesis (verified by its match score) let false matches pin on fr1_rpy (delta_avg 0.64
         # against 0.70), and the flow alone for carried points drifts (0.61).
-        m_pred, A_m = self._neighbour_model(k, st, t, qt, q)
+        m_pred, A_m = self._motion_model(k, st, t, qt, q)
         m2 = self._align(fs, t, k, qt, q, A_m, m_pred, c.refind_px, 1)
         has_m = np.all(np.isfinite(m_pred), 1)
         pin2 = self._pinned(m2) & has_m
@@ -185,6 +190,7 @@ class FlowLKTracker:
                            for f in _patch.Match.__dataclass_fields__))
         m.ok &= ok
         return m
+
     def _inside(self, p: np.ndarray) -> np.ndarray:
         lo, hi = self._lo, self._hi
         with np.errstate(invalid="ignore"):
@@ -201,7 +207,7 @@ class FlowLKTracker:
         J[:, :, 1] = (f[:, 2] - f[:, 3]) / (2 * h)
         return np.eye(2, dtype=np.float32)[None] + np.clip(J, -0.3, 0.3)
 
-    def _neighbour_model(self, gone, st: "_State", t, qt, q) -> tuple[np.ndarray, np.ndarray]:
+    def _motion_model(self, gone, st: "_State", t, qt, q) -> tuple[np.ndarray, np.ndarray]:
         """Positions (n, 2) and linear maps (n, 2, 2) of points ``gone`` from the points pinned in
         frame t that share their reference frame: a RANSAC homography reference -> t (the camera's
         motion over a static scene, exact for rotation) plus the residuals of the nearest pinned
