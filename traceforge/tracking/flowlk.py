@@ -1,0 +1,275 @@
+"""The CPU default tracker: dense flow carries every point, reference alignment pins it down.
+
+Per frame t and point (all steps batched over the points; the README's tracker section has figures):
+
+1. **Carry.** A point seen in frame t-1 moves by the DIS dense flow t-1 -> t at its position, and its
+   affine map ``A`` (reference offsets -> current offsets) by the flow's local Jacobian. Dense flow
+   propagates motion into texture-poor regions from their surroundings, so a point on a plain wall
+   or under motion blur keeps a position instead of dying.
+2. **Pin.** The point's reference patch, warped by ``A`` (so a turning or rolling surface still
+   matches), is aligned to frame t (:mod:`._patch`). Where the point has texture of its own and the
+   match is good, this position wins: it is measured against the reference, so static textured
+   points do not drift and carried points are pulled back.
+3. **Judge.** A point is invisible only with evidence: outside the image, or a textured point that
+   matches its reference at neither scale, or a texture-poor point whose patch changed to something
+   else (a new mean or new texture). Blur and flatness alone are not evidence. ``conf`` says how the
+   position was held: the match score when pinned by its own texture, ``carried_conf`` when carried.
+4. **Re-find.** A point that did not pin at its flow prediction is placed by the motion of the pinned
+   points: a RANSAC homography reference -> t plus their residuals, interpolated from the nearest
+   ones with a robust weight (the grid is a mesh). That is drift-free, and right where the flow is
+   not (texture-poor regions under fast rotation; near an occluder, which drags the flow along). It
+   is aligned there with a wider search; a point that is not visible comes back as soon as it
+   matches its reference (or, texture-poor, as soon as its patch looks like itself again).
+5. **Mesh.** Each point's affine map is refitted to its nearest pinned neighbours (reference ->
+   frame t), so templates follow rotation and foreshortening without the drift of chained Jacobians.
+
+Queries may be (N, 2) pixels in frame 0 or (N, 3) rows ``(t, u, v)``: a point starts at its own
+frame and is tracked forwards (NaN and not visible before it). Per-frame grey images and flow live
+in ``clip.cache`` (:mod:`._frames`), so several query grids of one clip share them. Large inputs are
+tracked at a working resolution (long side ``work_size``); positions are in source pixels.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import cv2
+import numpy as np
+
+from ..config import Config
+from ..registry import TRACKERS
+from ..types import Clip, Tracks
+from . import _patch
+from ._frames import FrameStore, to_source, to_work, work_scale
+
+log = logging.getLogger(__name__)
+
+
+def split_queries(queries: np.ndarray, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 2) at frame 0 or (N, 3) ``(t, u, v)`` -> (query frames (N,) int, pixels (N, 2))."""
+    q = np.asarray(queries, dtype=np.float64)
+    if q.ndim != 2 or q.shape[1] not in (2, 3):
+        raise ValueError(f"queries must be (N, 2) or (N, 3), got {q.shape}")
+    if q.shape[1] == 2:
+        return np.zeros(len(q), np.int64), q
+    t = q[:, 0].astype(np.int64)
+    if len(t) and (t.min() < 0 or t.max() >= n_frames or np.any(t != q[:, 0])):
+        raise ValueError("query frame indices must be integers within the clip")
+    return t, q[:, 1:]
+
+
+def _affine_fit(x0: np.ndarray, x1: np.ndarray, w: np.ndarray, ridge: float) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted least squares ``x1 ~ M x0 + b`` per row set: x0, x1 (n, K, 2) centred on the point
+    being predicted, w (n, K). A ridge pulls M towards the mean displacement's identity map when the
+    neighbours are few or collinear. Returns (b (n, 2), M (n, 2, 2))."""
+    X = np.concatenate([x0, np.ones(x0.shape[:2] + (1,))], -1)  # (n, K, 3)
+    G = np.einsum("nk,nki,nkj->nij", w, X, X)
+    R = np.einsum("nk,nki,nkj->nij", w, X, x1)  # (n, 3, 2)
+    reg = ridge * np.einsum("nk->n", w)[:, None, None] * np.diag([1.0, 1.0, 0.0])[None]
+    prior = np.zeros((1, 3, 2))
+    prior[0, 0, 0] = prior[0, 1, 1] = 1.0
+    sol = np.linalg.solve(G + reg + 1e-9 * np.eye(3)[None], R + reg @ prior)
+    return sol[:, 2, :], np.transpose(sol[:, :2, :], (0, 2, 1))
+
+
+@TRACKERS.register("flowlk", auto_priority=90)
+class FlowLKTracker:
+    """The CPU default: dense flow carries every point, affine reference LK pins it, re-found after occlusion."""
+
+    def __init__(self, cfg: Config):
+        self.cfg = cfg.track
+
+    def track(self, clip: Clip, queries: np.ndarray) -> Tracks:
+        c = self.cfg
+        T = len(clip.frames)
+        W, H = clip.size
+        qt, quv = split_queries(queries, T)
+        s = work_scale((W, H), c.work_size)
+        fs = FrameStore.of(clip, s, c.flow_scale, c.flow_preset)
+        N = len(quv)
+        q = to_work(quv, s).astype(np.float32)
+        self._lo, self._hi = to_work(np.zeros(2), s), to_work(np.array([W - 1.0, H - 1.0]), s)
+        st = _State(T, N)
+        for t in range(T):
+            new = np.flatnonzero(qt == t)
+            st.P[t, new], st.vis[t, new], st.conf[t, new] = q[new], True, 1.0
+            act = np.flatnonzero(qt < t)
+            if len(act):
+                self._step(fs, t, act, qt, q, st)
+                self._mesh_affine(st, t, act, qt, q)
+        uv = to_source(st.P, s)
+        inside = self._inside(st.P)
+        uv[~inside] = np.nan
+        vis = st.vis & inside
+        log.debug("flowlk: %d points, %d frames: %.0f%% of active pairs visible, %.0f%% pinned", N, T,
+                  100 * vis[qt[None] <= np.arange(T)[:, None]].mean(), 100 * (st.conf >= c.pinned_conf).mean())
+        for k in range(N):  # the query rows are the queries, exactly
+            uv[qt[k], k] = quv[k]
+        return Tracks(uv=uv.astype(np.float32), vis=vis, tracker="flowlk", conf=np.where(vis, st.conf, 0.0))
+
+    def _step(self, fs: FrameStore, t: int, act: np.ndarray, qt, q, st: "_State") -> None:
+        c = self.cfg
+        prev = st.P[t - 1, act]
+        known = np.all(np.isfinite(prev), 1)
+        f_pred = prev.copy()
+        f_pred[known] = prev[known] + fs.sample_flow(t - 1, t, prev[known])
+        A_f = st.A[act].copy()
+        if known.any():
+            A_f[known] = self._flow_jacobian(fs, t, prev[known]) @ A_f[known]
+        m1 = self._align(fs, t, act, qt, q, A_f, f_pred, c.search_px, 0)
+        pin1 = self._pinned(m1) & known
+        st.P[t, act[pin1]], st.A[act[pin1]] = m1.pos[pin1], A_f[pin1]
+        st.vis[t, act[pin1]], st.conf[t, act[pin1]] = True, np.clip(m1.score[pin1], 0, 1)
+        rest = np.flatnonzero(~pin1)
+        if not len(rest):
+            return
+        k = act[rest]
+        # The camera's homography plus interpolated residuals of the pinned points: drift-free.
+        # Measured and dropped: a local affine model of the nearest pinned points as a second
+        # hypothesis (verified by its match score) let false matches pin on fr1_rpy (delta_avg 0.64
+        # against 0.70), and the flow alone for carried points drifts (0.61).
+        m_pred, A_m = self._motion_model(k, st, t, qt, q)
+        m2 = self._align(fs, t, k, qt, q, A_m, m_pred, c.refind_px, 1)
+        has_m = np.all(np.isfinite(m_pred), 1)
+        pin2 = self._pinned(m2) & has_m
+        was = st.vis[t - 1, k]
+        fp = f_pred[rest]
+        use_flow = ~has_m & np.all(np.isfinite(fp), 1)  # too few pinned points for a model
+        pos = np.where(pin2[:, None], m2.pos, np.where(use_flow[:, None], fp, m_pred))
+        A_new = np.where(use_flow[:, None, None], A_f[rest], A_m)
+        m = _pick(m1, rest, m2, ~use_flow)
+        textured = m.texture >= c.min_texture
+        evidence = np.where(textured, (m.score < c.ncc_occluded) & (m.score_blur < c.ncc_occluded),
+                            (m.mean_change > c.flat_mean_change) | (m.sd_rise > c.flat_sd_rise))
+        inside = self._inside(pos)
+        seen = inside & (pin2 | np.where(was, ~evidence, ~textured & ~evidence))
+        st.P[t, k], st.A[k] = pos, A_new
+        st.vis[t, k] = seen
+        st.conf[t, k] = np.where(pin2, np.clip(m2.score, 0, 1), c.carried_conf) * seen
+
+    def _mesh_affine(self, st: "_State", t: int, act: np.ndarray, qt, q) -> None:
+        """Replace the chained affine maps by a fit, from the reference to frame t, to the nearest
+        pinned points of the same reference frame: chaining flow Jacobians drifts, the mesh does not."""
+        c = self.cfg
+        pinned = st.vis[t] & (st.conf[t] >= c.pinned_conf)
+        for r in np.unique(qt[act]):
+            src = np.flatnonzero(pinned & (qt == r))
+            rows = act[(qt[act] == r) & np.all(np.isfinite(st.P[t, act]), 1)]
+            k = min(c.model_neighbours, len(src))
+            if k < 4 or not len(rows):
+                continue
+            d = np.linalg.norm(q[src][None] - q[rows][:, None], axis=-1)
+            d[src[None] == rows[:, None]] = np.inf  # a point does not explain itself
+            near = np.argpartition(d, k - 1, axis=1)[:, :k]
+            x0 = q[src][near] - q[rows][:, None]
+            x1 = st.P[t, src][near] - st.P[t, rows][:, None]
+            dn = np.take_along_axis(d, near, 1)
+            w = np.where(np.isfinite(dn), 1.0 / (dn + np.median(dn[np.isfinite(dn)]) + 1e-3), 0.0)
+            for _ in range(2):
+                b, m = _affine_fit(x0, x1, w, c.model_ridge)
+                res = np.linalg.norm(np.einsum("nij,nkj->nki", m, x0) + b[:, None] - x1, axis=-1)
+                w = w / (1.0 + (res / c.model_outlier_px) ** 2)
+            st.A[rows] = m.astype(np.float32)
+
+    def _pinned(self, m: _patch.Match) -> np.ndarray:
+        c = self.cfg
+        return m.ok & (m.texture >= c.min_texture) & (m.score >= c.ncc_pin) & self._inside(m.pos)
+
+    def _align(self, fs, t, idx, qt, q, A, pred, search, levels) -> _patch.Match:
+        """Align points ``idx`` at ``pred`` in frame t, grouped by reference frame (shared images)."""
+        parts = []
+        order = np.empty(0, np.int64)
+        ok = np.all(np.isfinite(pred), 1)
+        safe = np.where(ok[:, None], pred, q[idx])  # a point with no prediction is scored but never pinned
+        for r in np.unique(qt[idx]):
+            sel = np.flatnonzero(qt[idx] == r)
+            parts.append(_patch.align(fs.grey(r), fs.blurred(r), q[idx[sel]], A[sel], fs.grey(t), fs.blurred(t),
+                                      safe[sel], self.cfg.half_window, search, levels))
+            order = np.concatenate([order, sel])
+        m = _patch.Match(*(np.concatenate([getattr(p, f) for p in parts])[np.argsort(order)]
+                           for f in _patch.Match.__dataclass_fields__))
+        m.ok &= ok
+        return m
+
+    def _inside(self, p: np.ndarray) -> np.ndarray:
+        lo, hi = self._lo, self._hi
+        with np.errstate(invalid="ignore"):
+            return np.all((p >= lo) & (p <= hi), axis=-1)
+
+    def _flow_jacobian(self, fs: FrameStore, t: int, p: np.ndarray) -> np.ndarray:
+        """(n, 2, 2) local Jacobian of the map x -> x + flow(x) by central differences over
+        ``jacobian_px``, clamped to a sane range so one bad flow sample cannot fold a template."""
+        h = float(self.cfg.jacobian_px)
+        d = np.array([[h, 0], [-h, 0], [0, h], [0, -h]], np.float32)
+        f = fs.sample_flow(t - 1, t, (p[:, None, :] + d[None]).reshape(-1, 2)).reshape(len(p), 4, 2)
+        J = np.empty((len(p), 2, 2), np.float32)
+        J[:, :, 0] = (f[:, 0] - f[:, 1]) / (2 * h)
+        J[:, :, 1] = (f[:, 2] - f[:, 3]) / (2 * h)
+        return np.eye(2, dtype=np.float32)[None] + np.clip(J, -0.3, 0.3)
+
+    def _motion_model(self, gone, st: "_State", t, qt, q) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (n, 2) and linear maps (n, 2, 2) of points ``gone`` from the points pinned in
+        frame t that share their reference frame: a RANSAC homography reference -> t (the camera's
+        motion over a static scene, exact for rotation) plus the residuals of the nearest pinned
+        points, interpolated (objects that move on their own, parallax). NaN where too few."""
+        c = self.cfg
+        pred = np.full((len(gone), 2), np.nan, np.float32)
+        M = np.tile(np.eye(2, dtype=np.float32), (len(gone), 1, 1))
+        pinned = st.vis[t] & (st.conf[t] >= c.pinned_conf)
+        for r in np.unique(qt[gone]):
+            rows = np.flatnonzero(qt[gone] == r)
+            src = np.flatnonzero(pinned & (qt == r))
+            if len(src) < 8:
+                continue
+            H, _ = cv2.findHomography(q[src].astype(np.float64), st.P[t, src].astype(np.float64), cv2.RANSAC,
+                                      c.model_outlier_px)
+            if H is None:
+                continue
+            x = q[gone[rows]].astype(np.float64)
+            res = st.P[t, src] - _homography(H, q[src])
+            d = np.linalg.norm(q[src][None] - x[:, None], axis=-1)
+            k = min(c.model_neighbours, len(src))
+            near = np.argpartition(d, k - 1, axis=1)[:, :k]
+            dn = np.take_along_axis(d, near, 1)
+            w = 1.0 / (dn + c.model_reach_px) ** 2
+            rn = res[near]  # (n, k, 2)
+            # Neighbours on another object (a hand passing a still background point) disagree with
+            # the majority: down-weight residuals far from the neighbourhood's median.
+            dev = np.linalg.norm(rn - np.median(rn, axis=1, keepdims=True), axis=-1)
+            w = w / (1.0 + (dev / c.model_outlier_px) ** 2)
+            corr = np.einsum("nk,nki->ni", w, rn) / w.sum(1, keepdims=True)
+            pred[rows] = _homography(H, x) + corr
+            M[rows] = _homography_jacobian(H, x)
+        return pred, M
+
+class _State:
+    """Per-point tracking state: positions (working pixels, kept while occluded as predictions),
+    visibility, confidence and current affine map (reference offsets -> current offsets)."""
+
+    def __init__(self, T: int, N: int):
+        self.P = np.full((T, N, 2), np.nan, np.float32)
+        self.vis = np.zeros((T, N), bool)
+        self.conf = np.zeros((T, N), np.float32)
+        self.A = np.tile(np.eye(2, dtype=np.float32), (N, 1, 1))
+
+
+def _homography(H: np.ndarray, x: np.ndarray) -> np.ndarray:
+    p = np.concatenate([x, np.ones((len(x), 1))], 1) @ H.T
+    return (p[:, :2] / p[:, 2:]).astype(np.float32)
+
+
+def _homography_jacobian(H: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """(n, 2, 2) derivative of the homography at points x: the local affine change of a patch."""
+    p = np.concatenate([x, np.ones((len(x), 1))], 1) @ H.T
+    w = p[:, 2, None, None]
+    J = H[None, :2, :2] / w - (p[:, :2, None] / w) * H[None, 2:3, :2] / w
+    return J.astype(np.float32)
+
+
+def _pick(a: _patch.Match, rows: np.ndarray, b: _patch.Match, use_b: np.ndarray) -> _patch.Match:
+    """Per point, match ``b`` where ``use_b`` else row ``rows`` of match ``a``."""
+    out = {}
+    for f in _patch.Match.__dataclass_fields__:
+        x, y = getattr(a, f)[rows], getattr(b, f)
+        out[f] = np.where(use_b.reshape((-1,) + (1,) * (x.ndim - 1)), y, x)
+    return _patch.Match(**out)
