@@ -153,7 +153,7 @@ class TrackConfig:
     are reported in source pixels; never upscaled)."""
     flow_scale: float = 0.5
     """flowlk: the dense flow is computed at this fraction of the working resolution."""
-    flow_preset: str = "fast"
+    flow_preset: Literal["ultrafast", "fast", "medium"] = "fast"
     """flowlk: OpenCV DIS preset of the dense flow: "ultrafast", "fast" or "medium"."""
     half_window: int = 7
     """flowlk: half side, pixels, of the reference patch aligned and scored (window 2 h + 1)."""
