@@ -89,8 +89,8 @@ def test_redkitchen_chunks_are_metric_3d_with_accurate_poses(shared_data, tmp_pa
             # A ground truth that its own depth contradicts (frames 96-143: a 1.4 deg jump at frame
             # 122 that neither depth nor colour shows; see scripts/audit_tum_groundtruth.py) cannot
             # arbitrate to 1 degree. Our poses must then fit the depth at least as well as it does.
-            # (redkitchen-0002 with the flowlk grid as PnP anchors: 1.74 deg, 4.70 cm from it while
-            # fitting the depth better, 5.4 mm against its 7.5 mm; with lk's grid 1.55 deg, 3.67 cm.)
-            assert r_ours <= 1.05 * r_gt and np.median(rot[ok]) <= 2.0 and np.median(tr[ok]) <= 0.05, lines[-1]
+            # (The sensor backend anchors PnP on its own LK grid tracks, not the trace tracker's: with
+            # flowlk's grid as anchors redkitchen-0002 was 1.74 deg, 4.70 cm; with LK 1.55 deg, 3.67 cm.)
+            assert r_ours <= 1.05 * r_gt and np.median(rot[ok]) <= 2.0 and np.median(tr[ok]) <= 0.04, lines[-1]
     print("\n".join(lines))
     assert sum(consistent) >= 2, lines

@@ -64,12 +64,15 @@ def test_rpy_poses_with_rolling_shutter_and_depth_timing(rpy):
     # 1.8 / 1.0 cm); before this work 1.32 deg, 4.0 cm with chunk 2 in 2D. Must-hold (0.8 deg,
     # 1.5 cm) holds; the goal (0.5 deg, 1 cm) is not reached.
     assert s["rot_deg"] <= 0.7 and s["trans_m"] <= 0.015, s
-    # Stillness, measured: medians 1.44 / 1.54 / 1.14 / 0.66 %, 90th percentiles 3.8 / 5.0 / 5.3 /
-    # 2.0 % (before this work: 1.87 / 2.75 / - / 0.62 % and 6.0 / 7.9 / - / 2.4 %). The must-hold
-    # (1% / 4%) is NOT reached. The drift is along the rays (depth), not across them, and the same
-    # tracks lifted with the ground-truth poses drift as much (medians 1.82 / 2.07 / 1.21 / 0.69 %):
-    # it is the grid tracks and the depth read at them, not the poses.
-    assert s["still_median_max"] <= 0.018 and s["still_p90_max"] <= 0.06, s
+    # Stillness (each valid trace point's drift at its last valid frame over its depth), measured with
+    # the default trace tracker, flowlk: medians 2.1 / 3.5 / 2.7 / 1.9 %, 90th percentiles 5.0 / 10.2 /
+    # 9.0 / 8.8 %. With the lk tracker it was 1.44 / 1.54 / 1.14 / 0.66 % and 3.8 / 5.0 / 5.3 / 2.0 %
+    # (before this work 1.87 / 2.75 / - / 0.62 % and 6.0 / 7.9 / - / 2.4 %). The must-hold (1% / 4%)
+    # is NOT reached, by either. The drift is along the rays and comes from the tracks, not the poses:
+    # the same tracks lifted with the ground-truth poses drift as much. flowlk keeps 4-10x more
+    # points alive through this sequence's 6 deg/frame turns (visible 0.32-0.68 against 0.04-0.12), and
+    # its carried points are a few pixels off (TAP-Vid delta_avg 0.71), which shows up here.
+    assert s["still_median_max"] <= 0.04 and s["still_p90_max"] <= 0.11, s
 
 
 def test_rpy_rolling_shutter_is_what_buys_the_accuracy(rpy):

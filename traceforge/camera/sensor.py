@@ -215,16 +215,28 @@ class SensorBackend:
             return "the recording has depth but no camera intrinsics (give K in a sidecar)"
         return None
 
+    def anchor_tracks(self, clip: Clip) -> Tracks:
+        """The reference grid tracked by Lucas-Kanade against its reference patch, as PnP anchors tied to
+        frame 0. Their own tracking, not the pipeline's trace tracker: a tracker that keeps texture-poor
+        points alive by carrying them with their neighbours (flowlk) gives positions good enough for a
+        trace but not for pose (on fr1_rpy 1.10 deg against 0.60 deg; on 7-Scenes 4.7 cm against 3.7 cm).
+        LK's forward-backward check drops exactly the points PnP should not use."""
+        from ..tracking.lk import LKTracker
+
+        W, H = clip.size
+        return LKTracker(self.cfg).track(clip, geo.grid_points(W, H, self.cfg.track.grid))
+
     def estimate(self, clip: Clip, tracks: Tracks, K: np.ndarray | None) -> Cameras:
         c = self.cfg.camera
         T = clip.frames.shape[0]
         base = dict(K=K, depth_source="sensor", pose_source="sensor-pnp", scale="metric")
         if clip.depth is None or K is None:
             return Cameras(ok=False, reason="no depth or intrinsics for this chunk", **base)
-        poses, per_frame = keyframe_poses(clip, K, self.cfg, anchor=tracks, cache=(cache := {}))
+        anchor = self.anchor_tracks(clip)
+        poses, per_frame = keyframe_poses(clip, K, self.cfg, anchor=anchor, cache=(cache := {}))
         motion = self.motion(clip, poses)
         if motion is not None:  # a second pass with the timing corrections the first pass measured
-            poses, per_frame = keyframe_poses(clip, K, self.cfg, anchor=tracks, motion=motion, cache=cache)
+            poses, per_frame = keyframe_poses(clip, K, self.cfg, anchor=anchor, motion=motion, cache=cache)
         good = np.all(np.isfinite(poses.reshape(T, -1)), axis=1)
         reproj = [s["reproj_px"] for s in per_frame[1:] if s["reproj_px"] is not None]
         inl_frac = [s["inliers"] / s["points"] for s in per_frame[1:] if s["points"]]
