@@ -44,6 +44,32 @@ def test_tracker_contract(name, clip_and_seq):
     assert np.median(np.linalg.norm(tracks.uv - gt["uv"], axis=-1)[both]) < 0.5
 
 
+@pytest.mark.parametrize("name", [e.name for e in TRACKERS.entries()])
+def test_tracker_stacked_query_frames(name, clip_and_seq):
+    """(t, u, v) queries: one call tracks every query frame's grid from its own frame, over the whole clip."""
+    entry = TRACKERS.get(name)
+    _ready(entry)
+    clip, seq = clip_and_seq
+    g = geo.grid_points(320, 240, 20)
+    starts = (0, 5, 10)
+    q = np.concatenate([np.column_stack([np.full(len(g), t), g]) for t in starts])
+    try:
+        tracks = TRACKERS.create(name, Config()).track(clip, q)
+    except Exception as e:
+        if "WEIGHTS" in str(e) or "weights" in str(e):
+            pytest.skip(str(e))
+        raise
+    assert tracks.uv.shape == (16, 1200, 2) and tracks.vis.shape == (16, 1200)
+    for i, t in enumerate(starts):
+        cols = slice(i * 400, (i + 1) * 400)
+        assert np.isnan(tracks.uv[:t, cols]).all() and not tracks.vis[:t, cols].any()
+        assert np.allclose(tracks.uv[t, cols], g) and tracks.vis[t, cols].all()
+        gt = seq.ground_truth_tracks(g, ref=t)
+        both = tracks.vis[t:, cols] & gt["vis"]
+        assert both.mean() > 0.7
+        assert np.median(np.linalg.norm(tracks.uv[t:, cols] - gt["uv"], axis=-1)[both]) < 0.5
+
+
 @pytest.mark.parametrize("name", [e.name for e in CAMERAS.entries()])
 def test_camera_backend_contract(name, clip_and_seq):
     entry = CAMERAS.get(name)

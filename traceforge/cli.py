@@ -35,6 +35,10 @@ def cmd_process(args: argparse.Namespace) -> int:
         cfg.tracker = args.tracker
     if args.chunking:
         cfg.chunk.method = args.chunking
+    if args.query_stride is not None:
+        if args.query_stride < 0:
+            raise SystemExit("--query-stride must be 0 (one triplet per chunk) or a positive number of frames")
+        cfg.chunk.query_stride = args.query_stride
     if args.color_topic:
         cfg.color_topic = args.color_topic
     if args.depth_topic:
@@ -117,6 +121,8 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--tracker", help="tracker: auto, lk, cotracker3")
     pr.add_argument("--chunking", choices=["events", "fixed"],
                     help="chunks without sidecar segments: motion events (default) or fixed windows of chunk.window frames")
+    pr.add_argument("--query-stride", type=int, metavar="N",
+                    help="a triplet every N frames of each chunk (default 5); 0 = one triplet per chunk")
     pr.add_argument("--jobs", type=int, default=1, help="inputs processed in parallel (processes)")
     pr.add_argument("--overwrite", action="store_true", help="redo inputs that are already complete")
     pr.add_argument("--color-topic", help="MCAP colour topic (default: detected)")

@@ -33,6 +33,12 @@ class ChunkConfig:
     """Frames between fixed-window starts; 0 means the window length (no overlap)."""
     min_frames: int = 8
     """Chunks shorter than this many frames are not written (a trailing remainder, a tiny segment)."""
+    query_stride: int = 5
+    """Frames between a chunk's query (reference) frames: one triplet per query frame ``s, s+stride, ...``
+    (the reference runs start a fresh grid every 5 frames); 0 means one triplet per chunk, from its start."""
+    query_min_frames: int = 8
+    """A query frame ``f`` after the chunk's start makes a triplet only while ``end - f`` is at least this
+    many frames (the chunk's first frame always makes one)."""
 
 
 @dataclass

@@ -30,7 +30,7 @@ _FRAMES = (int, 1, 100_000)
 
 JOB_SETTABLE: dict[str, dict[str, Spec]] = {
     "chunk": {"method": ("events", "fixed"), "window": (int, 2, 100_000), "stride": (int, 0, 100_000),
-              "min_frames": _FRAMES},
+              "min_frames": _FRAMES, "query_stride": (int, 0, 100_000), "query_min_frames": (int, 2, 100_000)},
     "events": {
         "step_s": _SECONDS, "fb_max_px": _PX, "min_eig": (float, 0.0, 1.0), "min_points": (int, 1, 100_000),
         "ransac_px": _PX, "residual_px": _PX, "epipolar_px": _PX, "parallax_ratio": (float, 0.0, 1000.0),

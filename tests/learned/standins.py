@@ -123,14 +123,23 @@ class CoTrackerStandIn(torch.nn.Module):
         s = np.array([(iw - 1) / (W - 1), (ih - 1) / (H - 1)])
         q = queries[0].double().cpu().numpy().copy()
         q[:, 1:] *= s  # upstream: queries into the model resolution
-        assert np.all(q[:, 0] == 0)
-        gt = self.seq.ground_truth_tracks(q[:, 1:] / s, ref=start, end=start + T)
-        tracks = gt["uv"] * s  # the "network" output at the model resolution
+        N = len(q)
+        tracks = np.zeros((T, N, 2))
+        vis = np.zeros((T, N), bool)
+        for t0 in np.unique(q[:, 0]).astype(int):
+            g = q[:, 0] == t0
+            gt = self.seq.ground_truth_tracks(q[g, 1:] / s, ref=start + t0, end=start + T)
+            tracks[t0:, g] = gt["uv"] * s  # the "network" output at the model resolution
+            vis[t0:, g] = gt["vis"]
+            # upstream also tracks backwards from the query frame; the stand-in marks those frames
+            # visible at the query position, which a caller must discard
+            tracks[:t0, g] = q[g, 1:]
+            vis[:t0, g] = True
+            tracks[t0, g] = q[g, 1:]
+            vis[t0, g] = True
         if self.noise_px:
             tracks = tracks + self.rng.normal(0, self.noise_px, tracks.shape) * s
-        vis = gt["vis"].copy()
-        tracks[0] = q[:, 1:]
-        vis[0] = True
+        tracks[q[:, 0].astype(int), np.arange(N)] = q[:, 1:]  # query rows exact, as upstream
         tracks = tracks / s  # upstream: back to the input video's pixels
         return (torch.from_numpy(tracks.astype(np.float32))[None],
                 torch.from_numpy(vis)[None])

@@ -117,3 +117,22 @@ def _scaled(T, s):
     T = T.copy()
     T[:, :3, 3] *= s
     return T
+
+
+def test_cotracker_stacked_query_frames(scene):
+    """(t, u, v) queries: each grid tracked from its own frame; nothing before it (upstream's backward
+    tracks are dropped)."""
+    seq = scene(width=320, height=240, n_frames=16, camera="orbit", object_motion=[(4, 12)], seed=5)
+    g = geo.grid_points(320, 240, 20)
+    starts = (0, 5, 10)
+    q = np.concatenate([np.column_stack([np.full(len(g), t), g]) for t in starts])
+    tr = CoTrackerBackend(Config(), model=CoTrackerStandIn(seq)).track(make_clip(seq), q)
+    assert tr.uv.shape == (16, 1200, 2) and tr.vis.shape == (16, 1200)
+    for i, t in enumerate(starts):
+        cols = slice(i * 400, (i + 1) * 400)
+        assert np.isnan(tr.uv[:t, cols]).all() and not tr.vis[:t, cols].any()
+        assert np.array_equal(tr.uv[t, cols], g) and tr.vis[t, cols].all()
+        gt = seq.ground_truth_tracks(g, ref=t)
+        both = tr.vis[t:, cols] & gt["vis"]
+        assert both.mean() > 0.7
+        assert np.median(np.linalg.norm(tr.uv[t:, cols] - gt["uv"], axis=-1)[both]) < 1e-3

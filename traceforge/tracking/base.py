@@ -12,17 +12,19 @@ from ..types import Clip, Tracks
 
 
 class Tracker(Protocol):
-    """Tracks query points of the clip's first (reference) frame through the clip."""
+    """Tracks query points through the clip, each from its own query frame."""
 
     name: ClassVar[str]
 
     def __init__(self, cfg: Config) -> None: ...
 
     def track(self, clip: Clip, queries: np.ndarray) -> Tracks:
-        """``queries`` (N, 2) pixels in frame 0 -> :class:`Tracks` with ``uv`` (T, N, 2), ``vis`` (T, N).
+        """``queries`` (N, 2) pixels in frame 0, or (N, 3) rows ``(t, u, v)``: point i is given in frame
+        ``t_i`` of the clip -> :class:`Tracks` with ``uv`` (T, N, 2), ``vis`` (T, N) over the whole clip.
 
-        Row 0 of ``uv`` equals ``queries``; a point that is lost or occluded has ``vis`` False (its
-        ``uv`` may be NaN there).
+        ``uv[t_i, i]`` equals the query and ``vis[t_i, i]`` is True; before ``t_i`` a point has uv NaN
+        and vis False; a point that is lost or occluded has ``vis`` False (its ``uv`` may be NaN there).
+        The pipeline makes one call per chunk with the grids of all its query frames stacked.
         """
         ...
 

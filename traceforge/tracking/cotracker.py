@@ -1,11 +1,12 @@
 """CoTracker3 (Meta): learned point tracking through occlusions.
 
 Mapping to upstream: the clip becomes ``video`` (1, T, 3, H, W) float in 0..255 and the query grid
-``queries`` (1, N, 3) rows ``[0, x, y]`` (frame 0 = the reference frame). Upstream's predictor
+``queries`` (1, N, 3) rows ``[t, x, y]`` (t = the point's query frame in the clip; CoTracker
+tracks each point forwards and backwards from its own frame, and we keep only the frames from t on). Upstream's predictor
 resizes the video to its ``interp_shape`` with ``align_corners=True`` and scales coordinates by
 ``(W' - 1) / (W - 1)``, i.e. pixel centres at integers, the same convention as TraceForge, and it
 returns ``pred_tracks`` (1, T, N, 2) in the input video's pixels and ``pred_visibility`` (1, T, N)
-(thresholded at 0.9). Row 0 of the result is set to the queries exactly; points outside the image
+(thresholded at 0.9). Each point's query frame is set to its query exactly; points outside the image
 are not visible.
 
 A checkpoint whose file name contains "online" (``scaled_online.pth``) runs the online predictor
@@ -65,13 +66,17 @@ class CoTrackerBackend:
     def track(self, clip: Clip, queries: np.ndarray) -> Tracks:
         import torch
 
+        from .lk import split_queries
+
         model = self.model()
         dev = self.device()
         T, H, W = clip.frames.shape[:3]
+        starts, queries = split_queries(queries, T)
         N = len(queries)
         video = torch.from_numpy(np.ascontiguousarray(clip.frames)).permute(0, 3, 1, 2)[None].float().to(dev)
         q = torch.zeros((1, N, 3), dtype=torch.float32, device=dev)
-        q[0, :, 1:] = torch.from_numpy(np.asarray(queries, np.float32))
+        q[0, :, 0] = torch.from_numpy(starts.astype(np.float32))
+        q[0, :, 1:] = torch.from_numpy(queries)
         with torch.no_grad():
             if is_online(model):
                 tr, vi = self._online(model, video, q)
@@ -82,12 +87,15 @@ class CoTrackerBackend:
         n = min(T, tr.shape[1])
         uv[:n] = tr[0, :n].float().cpu().numpy()
         vis[:n] = vi[0, :n].cpu().numpy().astype(bool)
-        uv[0] = queries
-        vis[0] = True
+        cols = np.arange(N)
+        before = np.arange(T)[:, None] < starts[None]  # upstream also tracks backwards: not ours to keep
+        uv[before] = np.nan
+        vis[before] = False
+        uv[starts, cols] = queries
         finite = np.all(np.isfinite(uv), -1)
         inside = finite & (uv[..., 0] >= 0) & (uv[..., 1] >= 0) & (uv[..., 0] <= W - 1) & (uv[..., 1] <= H - 1)
         vis &= inside
-        vis[0] = True
+        vis[starts, cols] = True
         return Tracks(uv=uv, vis=vis, tracker="cotracker3")
 
     @staticmethod

@@ -45,47 +45,79 @@ class LKTracker:
         return out.reshape(-1, 2), st.reshape(-1).astype(bool), err.reshape(-1)
 
     def track(self, clip: Clip, queries: np.ndarray) -> Tracks:
+        """``queries`` (N, 2) points of frame 0, or (N, 3) rows ``(t, u, v)`` of frame t of the clip."""
         c = self.cfg
-        uv, vis = self.track_range(gray_frames(clip), 0, len(clip.frames), queries,
-                                   ref_refine=c.ref_refine)
+        starts, q = split_queries(queries, len(clip.frames))
+        uv, vis = self.track_range(gray_frames(clip), 0, len(clip.frames), q, ref_refine=c.ref_refine,
+                                   starts=starts)
         return Tracks(uv=uv, vis=vis, tracker="lk")
 
-    def track_range(self, pyr: list, start: int, end: int, queries: np.ndarray, ref_refine: bool = True
-                    ) -> tuple[np.ndarray, np.ndarray]:
-        """Track ``queries`` of frame ``start`` through grey frames ``pyr[start:end]``
-        -> uv (T, N, 2), vis (T, N)."""
+    def track_range(self, pyr: list, start: int, end: int, queries: np.ndarray, ref_refine: bool = True,
+                    starts: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Track ``queries`` through grey frames ``pyr[start:end]`` -> uv (T, N, 2), vis (T, N).
+
+        Point i starts in frame ``start + starts[i]`` (default: frame ``start``); before it, its uv is
+        NaN and vis False. All live points are tracked together, one LK call per frame pair, so the
+        pyramids of a frame are built once however many query frames there are.
+        """
         c = self.cfg
         pyr = pyr[start:end]
         T = len(pyr)
         H, W = pyr[0].shape[:2]
         N = len(queries)
+        starts = np.zeros(N, int) if starts is None else np.asarray(starts, int)
+        queries = np.asarray(queries, np.float32)
         uv = np.full((T, N, 2), np.nan, dtype=np.float32)
         vis = np.zeros((T, N), dtype=bool)
-        uv[0] = queries
-        vis[0] = True
-        alive = np.ones(N, dtype=bool)
-        prev = queries.astype(np.float32)
+        first = starts == 0
+        uv[0, first] = queries[first]
+        vis[0, first] = True
+        alive = first.copy()
+        prev = queries.copy()
         for t in range(1, T):
             idx = np.flatnonzero(alive)
-            if len(idx) == 0:
-                break
-            fwd, st, _ = self._lk(pyr[t - 1], pyr[t], prev[idx])
-            back, st_b, _ = self._lk(pyr[t], pyr[t - 1], fwd, guess=prev[idx])
-            ok = st & st_b & (np.linalg.norm(back - prev[idx], axis=1) < c.fb_max_px)
-            if ref_refine:
-                # Chained frame-to-frame flow drifts; a final alignment against the reference patch
-                # (started from the chained estimate, so it converges locally) removes the drift and
-                # its patch error tells occlusion from appearance.
-                ref, st_r, err = self._lk(pyr[0], pyr[t], queries[idx], guess=fwd, levels=0)
-                shift = np.linalg.norm(ref - fwd, axis=1)
-                good_ref = st_r & (shift < c.ref_max_shift_px)
-                fwd = np.where(good_ref[:, None], ref, fwd)
-                ok &= ~(st_r & (err > c.max_patch_error))
-            inside = (fwd[:, 0] >= 0) & (fwd[:, 1] >= 0) & (fwd[:, 0] <= W - 1) & (fwd[:, 1] <= H - 1)
-            ok &= inside & np.all(np.isfinite(fwd), axis=1)
-            keep = idx[ok]
-            uv[t, keep] = fwd[ok]
-            vis[t, keep] = True
-            alive[idx[~ok]] = False
-            prev[idx] = np.where(ok[:, None], fwd, prev[idx])
+            if len(idx):
+                self._step(pyr, t, idx, starts, queries, prev, uv, vis, alive, ref_refine, W, H)
+            new = starts == t  # points whose query frame is t join from here
+            uv[t, new] = queries[new]
+            vis[t, new] = True
+            alive |= new
         return uv, vis
+
+    def _step(self, pyr, t, idx, starts, queries, prev, uv, vis, alive, ref_refine, W, H) -> None:
+        """Advance the live points ``idx`` from frame t-1 to t (updates the arrays in place)."""
+        c = self.cfg
+        fwd, st, _ = self._lk(pyr[t - 1], pyr[t], prev[idx])
+        back, st_b, _ = self._lk(pyr[t], pyr[t - 1], fwd, guess=prev[idx])
+        ok = st & st_b & (np.linalg.norm(back - prev[idx], axis=1) < c.fb_max_px)
+        if ref_refine:
+            # Chained frame-to-frame flow drifts; a final alignment against each point's own query
+            # patch (started from the chained estimate, so it converges locally) removes the drift
+            # and its patch error tells occlusion from appearance.
+            for s0 in np.unique(starts[idx]):
+                g = starts[idx] == s0
+                ref, st_r, err = self._lk(pyr[s0], pyr[t], queries[idx[g]], guess=fwd[g], levels=0)
+                good_ref = st_r & (np.linalg.norm(ref - fwd[g], axis=1) < c.ref_max_shift_px)
+                fwd[g] = np.where(good_ref[:, None], ref, fwd[g])
+                ok[g] &= ~(st_r & (err > c.max_patch_error))
+        inside = (fwd[:, 0] >= 0) & (fwd[:, 1] >= 0) & (fwd[:, 0] <= W - 1) & (fwd[:, 1] <= H - 1)
+        ok &= inside & np.all(np.isfinite(fwd), axis=1)
+        keep = idx[ok]
+        uv[t, keep] = fwd[ok]
+        vis[t, keep] = True
+        alive[idx[~ok]] = False
+        prev[idx] = np.where(ok[:, None], fwd, prev[idx])
+
+
+def split_queries(queries: np.ndarray, T: int) -> tuple[np.ndarray, np.ndarray]:
+    """Query rows -> (start frame (N,) int, uv (N, 2)): (N, 2) rows are points of frame 0, (N, 3) rows
+    are ``(t, u, v)``. A start outside ``[0, T)`` or a non-integer one is an error."""
+    q = np.asarray(queries, np.float64)
+    if q.ndim != 2 or q.shape[1] not in (2, 3):
+        raise ValueError(f"queries must be (N, 2) (u, v) or (N, 3) (t, u, v), got shape {q.shape}")
+    if q.shape[1] == 2:
+        return np.zeros(len(q), int), q.astype(np.float32)
+    t = q[:, 0]
+    if np.any(t != np.round(t)) or np.any(t < 0) or np.any(t >= T):
+        raise ValueError(f"query frames must be whole frame indices in [0, {T}), got {np.unique(t)[:5]}")
+    return t.astype(int), q[:, 1:].astype(np.float32)
