@@ -8,14 +8,23 @@ import numpy as np
 
 
 def chunk_files(out: Path, video_id: str) -> list[str]:
+    """Each chunk's first triplet (reference frame = the chunk's start), in chunk order."""
     import json
 
     m = json.loads((out / video_id / "manifest.json").read_text())
-    return [c["key"] for c in m["chunks"]]
+    return [c["triplets"][0] for c in m["chunks"]]
+
+
+def triplet_files(out: Path, video_id: str) -> list[str]:
+    """Every triplet key, in manifest order."""
+    import json
+
+    m = json.loads((out / video_id / "manifest.json").read_text())
+    return [t["key"] for t in m["triplets"]]
 
 
 def trace_errors(seq, folder: Path, key: str) -> dict:
-    """Per-chunk errors of a written 3D chunk against the scene's ground truth."""
+    """Errors of a written triplet against the scene's ground truth, in its own reference frame."""
     import json
 
     from traceforge import geometry as geo

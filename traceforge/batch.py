@@ -27,10 +27,11 @@ class InputResult:
     video_id: str
     status: str  # "done", "failed", "skipped" (done in an earlier run)
     n_chunks: int = 0
-    n_3d: int = 0
-    n_2d: int = 0
+    n_3d: int = 0  # triplets
+    n_2d: int = 0  # triplets
     reason: str | None = None
     seconds: float = 0.0
+    n_triplets: int = 0
 
     @property
     def ok(self) -> bool:
@@ -51,7 +52,7 @@ def run_one(path: Path, out: Path, video_id: str, cfg: Config, events=None) -> I
     try:
         m = process_input(path, out, video_id, cfg, progress=emit)
         res = InputResult(str(path), video_id, "done", m["n_chunks"], m["n_3d"], m["n_2d"],
-                          reason=_two_d_reason(m) or m.get("reason"))
+                          reason=_two_d_reason(m) or m.get("reason"), n_triplets=m["n_triplets"])
     except Exception as e:  # noqa: BLE001 - a bad video must never stop the batch
         reason = describe_error(e)
         if not isinstance(e, InputError):
@@ -67,14 +68,14 @@ def run_one(path: Path, out: Path, video_id: str, cfg: Config, events=None) -> I
 
 
 def _two_d_reason(manifest: dict) -> str | None:
-    """Why chunks are 2D, for the summary (the most common reason)."""
+    """Why triplets are 2D, for the summary (the most common reason)."""
     from collections import Counter
 
-    reasons = Counter(c["reason"] for c in manifest.get("chunks", []) if c.get("mode") == "2d" and c.get("reason"))
+    reasons = Counter(c["reason"] for c in manifest.get("triplets", []) if c.get("mode") == "2d" and c.get("reason"))
     if not reasons:
         return None
     why, n = reasons.most_common(1)[0]
-    return f"2D ({n} chunk{'s' if n > 1 else ''}): {why}"
+    return f"2D ({n} triplet{'s' if n > 1 else ''}): {why}"
 
 
 def plan(paths: list[Path], out: Path, overwrite: bool) -> tuple[list[tuple[Path, str]], list[InputResult]]:
@@ -86,7 +87,8 @@ def plan(paths: list[Path], out: Path, overwrite: bool) -> tuple[list[tuple[Path
         vid = ids[p]
         m = read_manifest(out / vid)
         if not overwrite and m and m.get("status") == "done" and m.get("source") == str(p):
-            skipped.append(InputResult(str(p), vid, "skipped", m.get("n_chunks", 0), m.get("n_3d", 0), m.get("n_2d", 0)))
+            skipped.append(InputResult(str(p), vid, "skipped", m.get("n_chunks", 0), m.get("n_3d", 0), m.get("n_2d", 0),
+                                       n_triplets=m.get("n_triplets", 0)))
         else:
             todo.append((p, vid))
     return todo, skipped

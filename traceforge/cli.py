@@ -46,7 +46,7 @@ def cmd_process(args: argparse.Namespace) -> int:
     if args.previews:
         cfg.output.previews = True
     console, prog = _progress_ui()
-    state = {"chunks": 0, "3d": 0}
+    state = {"chunks": 0, "triplets": 0, "3d": 0}
     with prog:
         videos = prog.add_task("videos", total=None, info="")
         chunks = prog.add_task("chunks", total=None, info="")
@@ -56,9 +56,11 @@ def cmd_process(args: argparse.Namespace) -> int:
                 prog.update(videos, total=ev["todo"], info=f"{ev['skipped']} already done")
             elif ev["event"] == "chunk":
                 state["chunks"] += 1
-                state["3d"] += ev["mode"] == "3d"
+                state["triplets"] += ev["triplets"]
+                state["3d"] += ev["n_3d"]
                 prog.update(chunks, completed=state["chunks"],
-                            info=f"{ev['video_id']} {ev['frames'][0]}-{ev['frames'][1]} ({state['3d']} 3D)")
+                            info=f"{ev['video_id']} {ev['frames'][0]}-{ev['frames'][1]} "
+                                 f"({state['triplets']} triplets, {state['3d']} 3D)")
             elif ev["event"] == "input":
                 r = ev["result"]
                 prog.advance(videos)
@@ -66,12 +68,13 @@ def cmd_process(args: argparse.Namespace) -> int:
 
         results = run_batch(args.paths, args.out, cfg, jobs=args.jobs, overwrite=args.overwrite, on_event=on_event)
     table = Table(title=f"traceforge process -> {args.out}")
-    for col in ("input", "status", "chunks", "3D", "2D", "reason"):
+    for col in ("input", "status", "chunks", "triplets", "3D", "2D", "reason"):
         table.add_column(col, overflow="fold")
     for r in results:
         style = {"done": "green", "skipped": "cyan", "failed": "red"}[r.status]
         reason = (r.reason or "").replace(r.path + ": ", "")
-        table.add_row(Path(r.path).name, f"[{style}]{r.status}[/{style}]", str(r.n_chunks), str(r.n_3d), str(r.n_2d), reason)
+        table.add_row(Path(r.path).name, f"[{style}]{r.status}[/{style}]", str(r.n_chunks), str(r.n_triplets),
+                      str(r.n_3d), str(r.n_2d), reason)
     from rich.console import Console
 
     out = Console(width=None if sys.stdout.isatty() else 160)

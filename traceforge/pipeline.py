@@ -1,7 +1,7 @@
 """The per-input pipeline: it only chains the stages.
 
-decode -> chunks -> per chunk: track -> depth + pose -> lift -> reference camera -> retime ->
-instructions -> store.
+decode -> chunks -> per chunk: track (all query frames at once) -> depth + pose (once) -> per query
+frame: lift -> reference camera -> retime -> instructions -> store (one triplet per query frame).
 
 Chunks come from the sidecar's segments, else from ``cfg.chunk.method``. "events" needs the motion of
 every frame before any chunk is known, so it reads the source twice: a first, cheap pass at low
@@ -26,15 +26,15 @@ from .camera import pick_camera
 from .chunking import fixed_windows, from_segments, iter_clips
 from .chunking.events import event_chunks
 from .chunking.keyframes import jpeg_bytes, representative_frames
+from .assemble import make_triplet
 from .config import VERSION, Config, ConfigError, to_dict
 from .instructions import write_instructions
 from .io import open_source
 from .io.prefetch import prefetch
-from .lift import image_space, point_depth, to_reference
-from .retime import retime
 from .store import VideoWriter
 from .tracking import pick_tracker
-from .types import Cameras, Chunk, ChunkResult, Clip, Frame, SourceInfo, Tracks
+from .triplets import local_frames, slice_cameras, slice_tracks, stacked_queries
+from .types import Cameras, Chunk, Clip, Frame, SourceInfo, TripletResult
 
 log = logging.getLogger(__name__)
 
@@ -58,83 +58,29 @@ class StageTimer:
 
 
 def query_points(clip: Clip, cfg: Config) -> np.ndarray:
-    """The trace's points: the keypoint grid of the reference frame (N, 2)."""
+    """The keypoint grid of a query frame (N, 2) (the same pixels in every frame)."""
     W, H = clip.size
     return geo.grid_points(W, H, cfg.track.grid)
 
 
-def lift_stage(tracks: Tracks, cams: Cameras, cfg: Config) -> tuple[str, np.ndarray, np.ndarray, str | None, dict]:
-    """(mode, uvz (T, N, 3), valid (T, N), reason, quality): 3D in the reference camera when the
-    cameras are reliable and the reference frame has enough depth, else the honest 2D trace."""
-    c = cfg.camera
-    if cams.ok:
-        z = point_depth(tracks, cams, c.depth_edge_tol, c.depth_min, c.depth_max)
-        fill = float(np.isfinite(z[0]).mean())
-        if fill >= c.min_depth_fill:
-            uvz, valid = to_reference(tracks, z, cams)
-            return "3d", uvz, valid, None, {"depth_fill_ref": fill}
-        reason = f"only {fill:.0%} of grid points have depth in the reference frame (needs {c.min_depth_fill:.0%})"
-        uvz, valid = image_space(tracks)
-        return "2d", uvz, valid, reason, {"depth_fill_ref": fill}
-    uvz, valid = image_space(tracks)
-    return "2d", uvz, valid, cams.reason, {}
-
-
 def process_clip(clip: Clip, info: SourceInfo, cfg: Config, tracker, camera, no_camera_reason: str | None,
-                 timer: StageTimer) -> ChunkResult:
-    """One chunk: tracks, cameras, lifted and retimed trace, metadata."""
+                 timer: StageTimer) -> list[TripletResult]:
+    """One chunk: one tracker call for the grids of all its query frames, depth and poses once, then
+    one triplet per query frame (:mod:`traceforge.triplets`, :mod:`traceforge.assemble`)."""
+    frames = local_frames(clip.chunk, cfg)
+    clip.queries = tuple(frames)
+    grid = query_points(clip, cfg)
     t0 = time.perf_counter()
-    tracks = tracker.track(clip, query_points(clip, cfg))
+    tracks = tracker.track(clip, stacked_queries(grid, frames))
     t0 = timer.add("track", t0)
     cams = camera.estimate(clip, tracks, info.K) if camera is not None else Cameras(ok=False, reason=no_camera_reason)
     t0 = timer.add("camera", t0)
-    mode, uvz, valid, reason, q = lift_stage(tracks, cams, cfg)
-    K = cams.K if mode == "3d" else info.K
-    t0 = timer.add("lift", t0)
-    trace, tvalid, rinfo = retime(uvz, valid, cfg.retime, K, clip.size, metric_3d=(mode == "3d"))
-    timer.add("retime", t0)
-    quality = {**cams.quality, **q, "visible_frac": float(tracks.vis.mean()), "valid_frac": float(tvalid.mean())}
-    ref_depth = cams.depth[0] if (mode == "3d" and cams.depth is not None) else (
-        clip.depth[0] if clip.depth is not None else None)
-    poses = cams.cam_from_ref if mode == "3d" else np.full((len(clip.indices), 4, 4), np.nan)
-    raw = {
-        "frames": clip.indices.astype(np.int64),
-        "uv": tracks.uv.astype(np.float32),
-        "vis": tracks.vis,
-        "uvz_ref": uvz.astype(np.float32),
-        "cam_from_ref": poses.astype(np.float64),
-    }
-    if ref_depth is None:
-        depth_meta = None
-    else:
-        depth_meta = {"source": cams.depth_source if mode == "3d" else info.depth_source, "unit": "mm"}
-        if info.extra.get("depth_registered"):  # mapped from its own camera (traceforge.io.register)
-            depth_meta["registered_from"] = {k: info.extra[k] for k in ("depth_K", "color_from_depth")}
-    ch = clip.chunk
-    W, H = clip.size
-    meta: dict[str, Any] = {
-        "source": str(info.path),
-        "frames": [int(ch.start), int(ch.end)],
-        "ref_frame": int(ch.start),
-        "fps": float(clip.fps),
-        "image_size": [W, H],
-        "K": None if K is None else np.asarray(K).tolist(),
-        "mode": mode,
-        "scale": cams.scale if mode == "3d" else None,
-        "depth": depth_meta,
-        "pose": {"source": cams.pose_source if mode == "3d" else None},
-        "tracker": tracks.tracker,
-        "grid": [cfg.track.grid, cfg.track.grid],
-        "steps": cfg.retime.steps,
-        "retime": rinfo,
-        "instructions": [{"style": "human", "text": t} for t in ch.instructions],
-        "quality": quality,
-        "reason": reason,
-        "chunk_origin": ch.origin,
-        "version": VERSION,
-    }
-    return ChunkResult(chunk=ch, mode=mode, trace=trace, valid=tvalid, raw=raw, ref_rgb=clip.frames[0],
-                       ref_depth=ref_depth, K=K, meta=meta)
+    out = []
+    n = len(grid)
+    for q, t in enumerate(frames):
+        out.append(make_triplet(clip, info, cfg, q, t, slice_tracks(tracks, q, n, t), slice_cameras(cams, q, n, t)))
+    timer.add("lift", t0)
+    return out
 
 
 def plan_chunks(info: SourceInfo, cfg: Config, first_pass: Callable[[], Iterable[Frame]] | None = None
@@ -157,14 +103,16 @@ def plan_chunks(info: SourceInfo, cfg: Config, first_pass: Callable[[], Iterable
     raise ConfigError(f"chunk.method: unknown chunker {method!r}; known: events, fixed")
 
 
-def add_instructions(result: ChunkResult, clip: Clip, cfg: Config) -> dict[str, tuple[int, np.ndarray]]:
-    """Instructions from the chunk's start, middle and end frames (plus the human ones) into
-    ``result.meta``; returns those frames. A failure is recorded in the metadata, never raised."""
+def add_instructions(results: list[TripletResult], clip: Clip, cfg: Config) -> dict[str, tuple[int, np.ndarray]]:
+    """Instructions from the chunk's start, middle and end frames (plus the human ones) into every
+    triplet's metadata (a chunk's triplets share them); returns those frames. A failure is recorded in
+    the metadata, never raised."""
     frames3 = representative_frames(clip)
     texts, info = write_instructions([f for _, f in frames3.values()], clip.chunk.instructions, cfg.instructions)
-    result.meta["instructions"] = texts
-    result.meta.update(info)
-    result.meta["keyframes"] = {name: idx for name, (idx, _) in frames3.items()}
+    for r in results:
+        r.meta["instructions"] = texts
+        r.meta.update(info)
+        r.meta["keyframes"] = {name: idx for name, (idx, _) in frames3.items()}
     return frames3
 
 
@@ -190,7 +138,7 @@ def process_input(
         info = source.info
         tracker = pick_tracker(cfg)
         camera, why_not = pick_camera(cfg, info)
-        n_chunks = n3d = 0
+        n_chunks = 0
         saw_depth = False
         decoded, first = [0], [0]
         t0 = time.perf_counter()
@@ -213,34 +161,27 @@ def process_input(
                 raise Canceled(f"{path}: canceled")
             if clip.depth is not None and np.any(clip.depth > 0):
                 saw_depth = True
-            result = process_clip(clip, info, cfg, tracker, camera, why_not, timer)
-            result.meta["video_id"] = video_id
-            if source_name is not None:
-                result.meta["source"] = source_name
+            results = process_clip(clip, info, cfg, tracker, camera, why_not, timer)
+            for r in results:
+                r.meta["video_id"] = video_id
+                if source_name is not None:
+                    r.meta["source"] = source_name
             t0 = time.perf_counter()
-            frames3 = add_instructions(result, clip, cfg)
+            frames3 = add_instructions(results, clip, cfg)
             t0 = timer.add("instructions", t0)
-            key = writer.write_chunk(n_chunks, result)
-            for name, (_, rgb) in frames3.items():
-                writer.write_file(f"{key}.{name}.jpg", jpeg_bytes(rgb, cfg.output.jpeg_quality))
-            if cfg.output.previews:
-                from .preview import preview_files
-
-                for name, data in preview_files(clip.frames, result.raw, result.meta, result.trace,
-                                                result.valid).items():
-                    writer.write_file(f"{key}.{name}", data)
+            write_chunk(writer, n_chunks, clip, results, frames3, cfg)
             timer.add("write", t0)
             n_chunks += 1
-            n3d += result.mode == "3d"
             if progress:
-                progress({"event": "chunk", "video_id": video_id, "chunk": n_chunks, "mode": result.mode,
-                          "frames": result.meta["frames"], "n_frames": info.n_frames})
+                progress({"event": "chunk", "video_id": video_id, "chunk": n_chunks, "mode": results[0].mode,
+                          "triplets": len(results), "n_3d": sum(r.mode == "3d" for r in results),
+                          "frames": [clip.chunk.start, clip.chunk.end], "n_frames": info.n_frames})
         note = _check_outcome(path, info, n_chunks, saw_depth, max(decoded[0], first[0]), chunking["method"])
         manifest = {
             "video_id": video_id, "source": str(path) if source_name is None else source_name,
             "status": "done", "reason": note,
             "kind": info.kind, "fps": info.fps, "image_size": [info.width, info.height],
-            "n_chunks": n_chunks, "n_3d": n3d, "n_2d": n_chunks - n3d, "chunking": chunking,
+            "chunking": chunking,
             "timings_s": {k: round(v, 4) for k, v in timer.seconds.items()},
             "wall_s": round(time.perf_counter() - t_start, 3),
             "source_extra": _source_extra(info, source_name is not None),
@@ -256,6 +197,21 @@ def process_input(
         for g in streams:
             g.close()
         source.close()
+
+
+def write_chunk(writer: VideoWriter, k: int, clip: Clip, results: list[TripletResult],
+                frames3: dict[str, tuple[int, np.ndarray]], cfg: Config) -> None:
+    """Chunk k's triplets, then its extras (start/mid/end frames, previews of its first triplet)."""
+    for r in results:
+        writer.write_triplet(k, r)
+    for name, (_, rgb) in frames3.items():
+        writer.write_chunk_file(k, f"{name}.jpg", jpeg_bytes(rgb, cfg.output.jpeg_quality))
+    if cfg.output.previews:
+        from .preview import preview_files
+
+        r = results[0]  # the chunk's first triplet spans the whole chunk
+        for name, data in preview_files(clip.frames, r.raw, r.meta, r.trace, r.valid).items():
+            writer.write_chunk_file(k, name, data)
 
 
 def _source_extra(info: SourceInfo, names_only: bool) -> dict[str, Any]:

@@ -1,4 +1,5 @@
-"""The storage contract: one folder per input, ``key.field.ext`` files per chunk, manifest last.
+"""The storage contract (v2, :mod:`traceforge.schema`): one folder per input, ``key.field.ext`` files
+per triplet, manifest last.
 
 A video is written into a staging folder ``OUT/.partial/<video_id>.<token>/``; when every chunk and
 finally ``manifest.json`` are in it, the folder is renamed to ``OUT/<video_id>``. A folder with a
@@ -10,7 +11,6 @@ from __future__ import annotations
 import io
 import json
 import os
-import re
 import shutil
 import uuid
 from pathlib import Path
@@ -19,15 +19,12 @@ from typing import Any
 import cv2
 import numpy as np
 
-from .types import ChunkResult
+from .schema import CONTRACT_VERSION, MANIFEST, ChunkEntry, Manifest, TripletEntry, TripletMeta, read_manifest, \
+    sanitize_id, triplet_key
+from .types import TripletResult
 
 PARTIAL = ".partial"
-MANIFEST = "manifest.json"
-
-
-def sanitize_id(stem: str) -> str:
-    """``video_id``: every character outside ``[A-Za-z0-9_-]`` replaced by ``_``."""
-    return re.sub(r"[^A-Za-z0-9_-]", "_", stem) or "_"
+__all__ = ["MANIFEST", "PARTIAL", "VideoWriter", "assign_ids", "clean_partials", "read_manifest", "sanitize_id"]
 
 
 def assign_ids(paths: list[Path]) -> dict[Path, str]:
@@ -83,13 +80,6 @@ def _npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
     return b.getvalue()
 
 
-def read_manifest(folder: Path) -> dict | None:
-    try:
-        return json.loads((folder / MANIFEST).read_text())
-    except (OSError, json.JSONDecodeError):
-        return None
-
-
 class VideoWriter:
     """Writes one input's folder atomically (see module docstring)."""
 
@@ -101,15 +91,16 @@ class VideoWriter:
         self.stage.mkdir(parents=True, exist_ok=True)
         self.jpeg_quality = jpeg_quality
         self.chunks: list[dict] = []
-
-    def key(self, k: int) -> str:
-        return f"{self.video_id}-{k:04d}"
+        self.triplets: list[dict] = []
 
     def write_file(self, name: str, data: bytes) -> None:
         atomic_write_bytes(self.stage / name, data)
 
-    def write_chunk(self, k: int, r: ChunkResult) -> str:
-        key = self.key(k)
+    def write_triplet(self, k: int, r: TripletResult) -> str:
+        """One triplet's files, its JSON validated through :class:`~traceforge.schema.TripletMeta`."""
+        key = triplet_key(self.video_id, k, r.ref_frame)
+        meta = json.loads(json.dumps(dict(r.meta, chunk=k, contract=CONTRACT_VERSION), default=_json_default))
+        meta = TripletMeta.model_validate(meta).model_dump(mode="json")
         ok, jpg = cv2.imencode(".jpg", cv2.cvtColor(r.ref_rgb, cv2.COLOR_RGB2BGR),
                                [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
         self.write_file(f"{key}.rgb.jpg", jpg.tobytes())
@@ -119,16 +110,32 @@ class VideoWriter:
         self.write_file(f"{key}.trace.npy", _npy_bytes(r.trace.astype(np.float32)))
         self.write_file(f"{key}.valid.npy", _npy_bytes(r.valid.astype(bool)))
         self.write_file(f"{key}.raw.npz", _npz_bytes(r.raw))
-        meta = dict(r.meta, chunk=k)
-        self.write_file(f"{key}.json", (json.dumps(meta, indent=2, default=_json_default) + "\n").encode())
-        self.chunks.append({"key": key, "frames": meta["frames"], "mode": r.mode, "reason": meta.get("reason")})
+        self.write_file(f"{key}.json", (json.dumps(meta, indent=2) + "\n").encode())
+        entry = TripletEntry(key=key, chunk=k, ref_frame=meta["ref_frame"], frames=meta["frames"], mode=r.mode,
+                             reason=meta.get("reason"))
+        self.triplets.append(entry.model_dump())
+        if not self.chunks or self.chunks[-1]["chunk"] != k:
+            self.chunks.append(ChunkEntry(chunk=k, frames=meta["chunk_frames"], mode=r.mode, reason=entry.reason,
+                                          triplets=[]).model_dump())
+        self.chunks[-1]["triplets"].append(key)
         return key
 
-    def publish(self, manifest: dict) -> dict:
-        """Write the manifest last, then swap the staged folder in for any previous one.
+    def write_chunk_file(self, k: int, name: str, data: bytes) -> None:
+        """A chunk-level extra (``start.jpg``, ``preview.gif``...): a field of the chunk's first triplet."""
+        chunk = next(c for c in self.chunks if c["chunk"] == k)
+        self.write_file(f"{chunk['triplets'][0]}.{name}", data)
 
-        Returns the manifest as written (with its ``chunks`` list)."""
-        manifest = dict(manifest, chunks=self.chunks)
+    def publish(self, manifest: dict) -> dict:
+        """Write the manifest last (validated through :class:`~traceforge.schema.Manifest`), then swap
+        the staged folder in for any previous one.
+
+        Returns the manifest as written (with its ``chunks`` and ``triplets`` lists and counts)."""
+        n3d = sum(t["mode"] == "3d" for t in self.triplets)
+        manifest = dict(manifest, n_chunks=len(self.chunks), n_triplets=len(self.triplets), n_3d=n3d,
+                        n_2d=len(self.triplets) - n3d, chunks=self.chunks, triplets=self.triplets,
+                        contract=CONTRACT_VERSION)
+        manifest = json.loads(json.dumps(manifest, default=_json_default))
+        manifest = Manifest.model_validate(manifest).model_dump(mode="json")
         atomic_write_json(self.stage / MANIFEST, manifest)
         old = None
         if self.final.exists():

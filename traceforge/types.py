@@ -61,7 +61,8 @@ class Frame:
 
 @dataclass
 class Chunk:
-    """A span of the source processed as one trace: frames ``[start, end)``, reference = start."""
+    """A span of the source processed together: frames ``[start, end)``. Its geometry (depth, poses) is
+    estimated once; each of its query frames makes one triplet (:mod:`traceforge.triplets`)."""
 
     index: int
     start: int
@@ -84,6 +85,8 @@ class Clip:
     indices: np.ndarray  # (T,) int source frame indices
     fps: float
     cache: dict = field(default_factory=dict, repr=False)  # derived per-frame data shared by stages
+    queries: tuple[int, ...] = (0,)  # the query frames, indices into the clip (0 = the chunk's start);
+    # a backend with dense depth only where asked computes it at these frames
 
     @property
     def size(self) -> tuple[int, int]:
@@ -121,15 +124,17 @@ class Cameras:
 
 
 @dataclass
-class ChunkResult:
-    """Everything written for one chunk."""
+class TripletResult:
+    """Everything written for one triplet: one query frame f of a chunk, its trace over ``[f, end)``."""
 
     chunk: Chunk
+    query: int  # index of the query frame in the chunk's list of query frames
+    ref_frame: int  # f, the source index of the query (reference) frame
     mode: str  # "3d" or "2d"
-    trace: np.ndarray  # (400, 32, 3) float32 u, v, Z in the reference camera
+    trace: np.ndarray  # (400, 32, 3) float32 u, v, Z in frame f's camera
     valid: np.ndarray  # (400, 32) bool
-    raw: dict[str, np.ndarray]  # frames, uv, vis, uvz_ref, cam_from_ref
-    ref_rgb: np.ndarray  # (H, W, 3)
-    ref_depth: np.ndarray | None  # (H, W) metres
+    raw: dict[str, np.ndarray]  # frames f..end-1, uv, vis, uvz_ref, cam_from_ref (relative to f)
+    ref_rgb: np.ndarray  # (H, W, 3) frame f
+    ref_depth: np.ndarray | None  # (H, W) metres, frame f
     K: np.ndarray | None
     meta: dict[str, Any]
