@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -95,6 +97,55 @@ def test_camera_backend_contract(name, clip_and_seq):
     gt = seq.ground_truth_tracks(q)["cam_from_ref"]
     rot, _ = geo.pose_errors(cams.cam_from_ref, gt)
     assert np.nanmedian(rot) < 0.5
+
+
+@pytest.mark.parametrize("name", [e.name for e in CAMERAS.entries()])
+def test_camera_backend_lifts_every_query_grid(name, clip_and_seq):
+    """The stacked grids of query frames 0, 5, 10 through one estimate(): each query's points, lifted
+    into its own frame's camera, match the ground truth (metric: median 1 cm; relative: after one
+    scale for all queries, median 2 % of the depth)."""
+    from traceforge.assemble import lift_stage
+    from traceforge.triplets import slice_cameras, slice_tracks, stacked_queries
+
+    entry = CAMERAS.get(name)
+    _ready(entry)
+    clip, seq = clip_and_seq
+    info = SourceInfo(path=seq_path(), kind="tum", fps=seq.fps, width=320, height=240, n_frames=16, K=seq.K,
+                      has_depth=True)
+    cfg = Config()
+    if entry.cls.unsuitable(info, cfg):
+        pytest.skip(f"{name}: {entry.cls.unsuitable(info, cfg)}")
+    g = geo.grid_points(320, 240, 20)
+    starts = [0, 5, 10]
+    clip = dataclasses.replace(clip, queries=tuple(starts))
+    tracks = TRACKERS.create("lk", cfg).track(clip, stacked_queries(g, starts))
+    try:
+        cams = CAMERAS.create(name, cfg).estimate(clip, tracks, seq.K)
+    except Exception as e:
+        if "WEIGHTS" in str(e) or "weights" in str(e):
+            pytest.skip(str(e))
+        raise
+    assert cams.ok, cams.reason
+    if cams.point_depth is not None:
+        assert cams.point_depth.shape == (16, 1200)
+    lifted = []
+    for i, t in enumerate(starts):
+        tq, cq = slice_tracks(tracks, i, 400, t), slice_cameras(cams, i, 400, t)
+        mode, uvz, valid, reason, _ = lift_stage(tq, cq, cfg)
+        assert mode == "3d", (t, reason)
+        gt = seq.ground_truth_tracks(g, ref=t)
+        xyz = geo.lift(uvz[..., :2].astype(np.float64), uvz[..., 2].astype(np.float64), cams.K)
+        v = valid & gt["vis"] & ~gt["moving"][None]
+        lifted.append((xyz[v], gt["xyz_ref"][v]))
+    if cams.scale == "metric":
+        s = 1.0
+    else:
+        s = float(np.median(np.concatenate([b[:, 2] / a[:, 2] for a, b in lifted])))
+    for t, (a, b) in zip(starts, lifted):
+        err = np.linalg.norm(s * a - b, axis=-1)
+        rel = err / b[:, 2]
+        assert len(a) > 1000 and (np.median(err) <= 0.01 if cams.scale == "metric" else np.median(rel) <= 0.02), \
+            (t, np.median(err), np.median(rel))
 
 
 def seq_path():

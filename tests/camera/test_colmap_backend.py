@@ -95,10 +95,14 @@ def test_three_frames(orbit):
 
 
 def test_pipeline_video_with_sidecar_K(orbit, tmp_path, capfd):
+    """RGB only, one 48-frame chunk at query stride 5: nine triplets, each 3D in its own reference
+    frame, all in ONE relative scale (one factor maps every triplet's depths to metres)."""
+    import cv2
+
     from traceforge.pipeline import process_input
     from traceforge.synthetic.writers import write_video
 
-    from scenetools import chunk_files, trace_errors
+    from scenetools import trace_errors, triplet_files
 
     write_video(tmp_path / "clip.mp4", orbit.rgb, orbit.fps)
     K = orbit.K
@@ -107,16 +111,38 @@ def test_pipeline_video_with_sidecar_K(orbit, tmp_path, capfd):
     cfg.pose = "colmap"
     cfg.chunk.method = "fixed"
     cfg.chunk.window = 48
+    folder = tmp_path / "out" / "clip"
     m = process_input(tmp_path / "clip.mp4", tmp_path / "out", "clip", cfg)
-    (key,) = chunk_files(tmp_path / "out", "clip")
-    e = trace_errors(orbit, tmp_path / "out" / "clip", key)
-    assert m["n_3d"] == 1, e["meta"]["reason"]
-    assert e["meta"]["scale"] == "relative" and e["meta"]["pose"]["source"] == "colmap-sfm"
-    rot, _ = geo.pose_errors(e["cam_from_ref"], e["gt_cam"])
-    assert np.median(rot) <= 0.5
     # COLMAP's own INFO lines would land in the middle of the progress display.
     err = capfd.readouterr().err
     assert "bundle_adjustment.cc" not in err and "Global bundle adjustment" not in err, err[:500]
+    refs = list(range(0, 41, 5))  # 45 leaves 3 frames (< query_min_frames 8)
+    assert triplet_files(tmp_path / "out", "clip") == [f"clip-0000-{f:06d}" for f in refs]
+    assert m["n_3d"] == 9, [t["reason"] for t in m["triplets"]]
+    scales, per = [], []
+    for f in refs:
+        e = trace_errors(orbit, folder, f"clip-0000-{f:06d}")
+        meta = e["meta"]
+        assert meta["ref_frame"] == f and meta["scale"] == "relative" and meta["pose"]["source"] == "colmap-sfm"
+        rot, _ = geo.pose_errors(e["cam_from_ref"], e["gt_cam"])
+        assert np.median(rot) <= 0.5
+        raw, gt, v = e["raw"], e["gt"], e["valid"]
+        xyz = geo.lift(raw["uvz_ref"][..., :2].astype(np.float64), raw["uvz_ref"][..., 2], np.array(meta["K"]))
+        scales.append(float(np.median(gt["xyz_ref"][..., 2][v] / xyz[..., 2][v])))
+        per.append((xyz, gt, v))
+        # its depth.png is frame f's own plane-sweep depth: right up to the one scale
+        d = cv2.imread(str(folder / f"clip-0000-{f:06d}.depth.png"), cv2.IMREAD_UNCHANGED) / 1000.0
+        ok = d > 0
+        assert ok.mean() > 0.5
+        per[-1] += (np.median(np.abs(d[ok] * scales[0] - orbit.depth[f][ok]) / orbit.depth[f][ok]),)
+    s = float(np.median(scales))
+    print("per-triplet scale / chunk scale:", np.round(np.array(scales) / s, 4))
+    assert np.allclose(scales, s, rtol=0.02), scales  # one relative scale for the chunk
+    for f, (xyz, gt, v, depth_rel) in zip(refs, per):
+        rel = np.linalg.norm(s * xyz - gt["xyz_ref"], axis=-1) / gt["xyz_ref"][..., 2]
+        static = v & ~gt["moving"][None]
+        print(f"ref {f}: static rel. error {np.median(rel[static]):.4f}, depth.png rel. error {depth_rel:.4f}")
+        assert np.median(rel[static]) <= 0.02 and depth_rel <= 0.03, (f, np.median(rel[static]), depth_rel)
 
 
 def test_auto_picks_colmap_for_rgb():

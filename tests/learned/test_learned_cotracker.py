@@ -92,25 +92,29 @@ def test_process_clip_with_learned_backends(scene, W, H, with_depth):
     lc = LearnedConfig(window=12, overlap=4)
     tracker = CoTrackerBackend(cfg, model=CoTrackerStandIn(seq, noise_px=0.1), learned=lc)
     camera = VGGTBackend(cfg, model=VGGTStandIn(seq), learned=lc)
-    res = process_clip(clip, info, cfg, tracker, camera, None, StageTimer())
-    m = res.meta
-    assert res.mode == "3d", m["reason"]
-    assert m["scale"] == ("metric" if with_depth else "relative") and m["tracker"] == "cotracker3"
-    assert m["pose"]["source"] == "vggt"
-    raw = res.raw
+    results = process_clip(clip, info, cfg, tracker, camera, None, StageTimer())
+    assert [r.ref_frame for r in results] == [0, 5, 10, 15]  # 20 leaves 4 frames < query_min_frames
     q = geo.grid_points(W, H, cfg.track.grid)
-    gt = seq.ground_truth_tracks(q)
-    uv_err = np.linalg.norm(raw["uv"] - gt["uv"], axis=-1)[raw["vis"] & gt["vis"]]
-    assert np.median(uv_err) <= 1.0
-    K = np.array(m["K"])
-    valid = raw["vis"] & gt["vis"] & np.all(np.isfinite(raw["uvz_ref"]), -1)
-    xyz = geo.lift(raw["uvz_ref"][..., :2].astype(np.float64), raw["uvz_ref"][..., 2], K)[valid]
-    ref = gt["xyz_ref"][valid]
-    s = 1.0 if with_depth else float((xyz * ref).sum() / (xyz * xyz).sum())
-    epe = np.linalg.norm(s * xyz - ref, axis=-1)
-    assert valid.mean() > 0.5 and np.median(epe) <= 0.01, np.median(epe)
-    rot, tr = geo.pose_errors(_scaled(raw["cam_from_ref"], s), gt["cam_from_ref"])
-    assert np.median(rot) < 0.2 and np.median(tr) < 0.005
+    scale = None
+    for res in results:  # every triplet against the ground truth of its own reference frame
+        m, f = res.meta, res.ref_frame
+        assert res.mode == "3d", m["reason"]
+        assert m["scale"] == ("metric" if with_depth else "relative") and m["tracker"] == "cotracker3"
+        assert m["pose"]["source"] == "vggt" and m["frames"] == [f, 24]
+        raw = res.raw
+        gt = seq.ground_truth_tracks(q, ref=f)
+        uv_err = np.linalg.norm(raw["uv"] - gt["uv"], axis=-1)[raw["vis"] & gt["vis"]]
+        assert np.median(uv_err) <= 1.0
+        K = np.array(m["K"])
+        valid = raw["vis"] & gt["vis"] & np.all(np.isfinite(raw["uvz_ref"]), -1)
+        xyz = geo.lift(raw["uvz_ref"][..., :2].astype(np.float64), raw["uvz_ref"][..., 2], K)[valid]
+        ref = gt["xyz_ref"][valid]
+        if scale is None:  # one scale for the whole chunk (relative), fitted on its first triplet
+            scale = 1.0 if with_depth else float((xyz * ref).sum() / (xyz * xyz).sum())
+        epe = np.linalg.norm(scale * xyz - ref, axis=-1)
+        assert valid.mean() > 0.5 and np.median(epe) <= 0.01, (f, np.median(epe))
+        rot, tr = geo.pose_errors(_scaled(raw["cam_from_ref"], scale), gt["cam_from_ref"])
+        assert np.median(rot) < 0.2 and np.median(tr) < 0.005
 
 
 def _scaled(T, s):

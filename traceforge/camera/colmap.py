@@ -57,7 +57,6 @@ class ColmapBackend:
     def _estimate(self, clip: Clip, tracks: Tracks, K: np.ndarray | None, base: dict) -> Cameras:
         from ..tracking.lk import gray_frames
         from ._sfm import SfmFailure, reconstruct
-        from ._stereo import plane_sweep
 
         c = self.cfg
         pc = self.full_cfg.camera
@@ -113,14 +112,15 @@ class ColmapBackend:
         if gates:
             return Cameras(ok=False, reason="; ".join(gates), quality=q, K=Kest, **base)
 
-        # Dense reference depth by plane sweep against posed neighbours with parallax.
-        zs = pts[seen0, 2] if seen0.any() else pts[:, 2]
-        zmin, zmax = float(np.percentile(zs, 1)) * 0.7, float(np.percentile(zs, 99)) * 1.4
-        nb = _stereo_neighbours(poses, good, np.median(zs), c)
-        dense = np.zeros((H, W), np.float32)
-        if nb:
-            dense, _ = plane_sweep(gray[0], [gray[j] for j in nb], Kest, [poses[j] for j in nb], zmin, zmax, c)
-        q["stereo_neighbours"] = [int(j) for j in nb]
+        # Dense depth by plane sweep against posed neighbours with parallax: the reference frame's,
+        # and that of every other query frame (each triplet's depth.png is its own frame's).
+        depth = np.zeros((T, H, W), np.float32)  # only the query frames are dense
+        for t in clip.queries:
+            if good[t]:
+                depth[t], nb = _dense_at(t, gray, poses, good, pts, seen0 if t == 0 else None, Kest, c)
+                if t == 0:
+                    q["stereo_neighbours"] = [int(j) for j in nb]
+        dense = depth[0]
         q["dense_fill"] = float((dense > 0).mean())
         # Check the dense map against the sparse points.
         uv0 = geo.project(pts[seen0], Kest)
@@ -132,9 +132,9 @@ class ColmapBackend:
         cls = classify_grid(tracks, poses, good, Kest, dense, c, moving=True)
         zpts, info = grid_point_depth(tracks, poses, good, Kest, cls, c)
         q.update(info)
-        depth = np.zeros((T, H, W), np.float32)  # only frame 0 is dense (pages of the rest stay untouched)
-        depth[0] = dense
-        n_fill = float(np.isfinite(zpts[0]).mean())
+        # the reference grid: the points queried in frame 0 (later query frames' grids are stacked
+        # after it; the pipeline checks each triplet's own fill)
+        n_fill = float(np.isfinite(zpts[0, tracks.vis[0]]).mean()) if tracks.vis[0].any() else 0.0
         q["point_depth_fill_ref"] = n_fill
         if n_fill < pc.min_depth_fill:
             return Cameras(ok=False, K=Kest, quality=q, **base,
@@ -142,9 +142,31 @@ class ColmapBackend:
         return Cameras(ok=True, K=Kest, cam_from_ref=poses, depth=depth, point_depth=zpts, quality=q, **base)
 
 
-def _stereo_neighbours(poses, good, zmed, c: ColmapConfig) -> list[int]:
-    """Frames whose baseline to the reference subtends about k * stereo_angle_deg at the median depth."""
-    idx = np.flatnonzero(good)[1:]
+def _dense_at(t: int, gray, poses, good, pts, seen, K, c: ColmapConfig) -> tuple[np.ndarray, list[int]]:
+    """Plane-sweep depth (H, W) of frame t (0 = unknown) and the neighbours used, with the poses
+    rebased on t; the depth range from the sparse points seen in front of t (``seen``: those of them
+    to use, default all)."""
+    from ._stereo import plane_sweep
+
+    P = poses @ geo.invert(poses[t])
+    z = geo.transform(poses[t], pts)[:, 2]
+    m = (z > 0) if seen is None else seen & (z > 0)
+    zs = z[m] if m.sum() >= 10 else z[z > 0]
+    H, W = gray[0].shape[:2]
+    if not len(zs):
+        return np.zeros((H, W), np.float32), []
+    zmin, zmax = float(np.percentile(zs, 1)) * 0.7, float(np.percentile(zs, 99)) * 1.4
+    nb = _stereo_neighbours(P, good, np.median(zs), c, ref=t)
+    if not nb:
+        return np.zeros((H, W), np.float32), []
+    dense, _ = plane_sweep(gray[t], [gray[j] for j in nb], K, [P[j] for j in nb], zmin, zmax, c)
+    return dense, nb
+
+
+def _stereo_neighbours(poses, good, zmed, c: ColmapConfig, ref: int = 0) -> list[int]:
+    """Frames whose baseline to frame ``ref`` (poses rebased on it) subtends about k * stereo_angle_deg
+    at the median depth."""
+    idx = np.array([j for j in np.flatnonzero(good) if j != ref], int)
     if not len(idx):
         return []
     centres = geo.camera_centres(poses[idx])
