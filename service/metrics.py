@@ -38,7 +38,10 @@ def render_metrics(store: JobStore) -> str:
             "# TYPE traceforge_jobs_succeeded_total counter",
             _line("traceforge_jobs_succeeded_total", counters.get("jobs_succeeded", 0.0)),
             "# HELP traceforge_chunks_total Chunks written by succeeded jobs.",
-            "# TYPE traceforge_chunks_total counter", _line("traceforge_chunks_total", counters.get("chunks", 0.0))]
+            "# TYPE traceforge_chunks_total counter", _line("traceforge_chunks_total", counters.get("chunks", 0.0)),
+            "# HELP traceforge_triplets_total Triplets (one per query frame of a chunk) written by succeeded jobs.",
+            "# TYPE traceforge_triplets_total counter",
+            _line("traceforge_triplets_total", counters.get("triplets", 0.0))]
     out += ["# HELP traceforge_job_seconds Pipeline wall time of succeeded jobs.", "# TYPE traceforge_job_seconds summary",
             _line("traceforge_job_seconds_sum", counters.get("job_seconds_sum", 0.0)),
             _line("traceforge_job_seconds_count", counters.get("job_seconds_count", 0.0))]

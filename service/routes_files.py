@@ -1,4 +1,4 @@
-"""Result routes: the job's archive (one WebDataset tar, HTTP Range), its manifest, single chunk files."""
+"""Result routes: the job's archive (one WebDataset tar, HTTP Range), its manifest, single triplet files."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from .deps import current_owner, job_paths, owned_job
 
 router = APIRouter(prefix="/v1", tags=["results"])
 
-# A chunk file is "<field>.<ext>" (rgb.jpg, trace.npy, raw.npz) or "json": no slashes, no "..".
+# A triplet file is "<field>.<ext>" (rgb.jpg, trace.npy, raw.npz) or "json": no slashes, no "..".
 _FILE_RE = re.compile(r"^[A-Za-z0-9_]+(\.[A-Za-z0-9_]+)*$")
 _MEDIA = {".jpg": "image/jpeg", ".png": "image/png", ".json": "application/json", ".npy": "application/octet-stream",
           ".npz": "application/octet-stream"}
@@ -51,22 +51,45 @@ def manifest(request: Request, job_id: str, owner: str = Depends(current_owner))
 
 
 @router.get("/jobs/{job_id}/chunks/{k}/{file}", response_class=FileResponse,
-            summary="one file of chunk k: rgb.jpg, depth.png, trace.npy, valid.npy, raw.npz or json")
+            summary="one file of chunk k's first triplet (reference frame = the chunk's start), which also "
+                    "carries the chunk's extras: rgb.jpg, depth.png, trace.npy, valid.npy, raw.npz, json, "
+                    "start.jpg, mid.jpg, end.jpg, previews")
 def chunk_file(request: Request, job_id: str, k: int = Path(ge=0, le=10_000_000), file: str = Path(max_length=64),
                owner: str = Depends(current_owner)) -> FileResponse:
-    if not _FILE_RE.match(file):
-        raise HTTPException(400, f"invalid chunk file name {file!r}: expected e.g. rgb.jpg, trace.npy or json")
+    _check_name(file)
     job = _succeeded(request, job_id, owner)
     paths = job_paths(request, job_id)
     m = read_manifest(paths, job.video_id)
     chunks = (m or {}).get("chunks", [])
     if k >= len(chunks):
         raise HTTPException(404, f"job has {len(chunks)} chunk(s); no chunk {k}")
-    key = chunks[k]["key"]
-    folder = paths.video_dir(job.video_id)
+    return _serve(paths.video_dir(job.video_id), chunks[k]["triplets"][0], file, f"chunk {k}")
+
+
+@router.get("/jobs/{job_id}/triplets/{key}/{file}", response_class=FileResponse,
+            summary="one file of the triplet with this key (as the manifest lists it): rgb.jpg, depth.png, "
+                    "trace.npy, valid.npy, raw.npz or json")
+def triplet_file(request: Request, job_id: str, key: str = Path(max_length=96), file: str = Path(max_length=64),
+                 owner: str = Depends(current_owner)) -> FileResponse:
+    _check_name(file)
+    job = _succeeded(request, job_id, owner)
+    paths = job_paths(request, job_id)
+    m = read_manifest(paths, job.video_id)
+    keys = {t["key"] for t in (m or {}).get("triplets", [])}
+    if key not in keys:  # only keys the manifest names: never a path built from the request
+        raise HTTPException(404, f"job has no triplet {key!r} ({len(keys)} triplet(s); see its manifest)")
+    return _serve(paths.video_dir(job.video_id), key, file, f"triplet {key}")
+
+
+def _check_name(file: str) -> None:
+    if not _FILE_RE.match(file):
+        raise HTTPException(400, f"invalid file name {file!r}: expected e.g. rgb.jpg, trace.npy or json")
+
+
+def _serve(folder, key: str, file: str, what: str) -> FileResponse:
     path = folder / f"{key}.{file}"
     # The name check already rules out separators; resolving guards against symlinks as well.
     if not path.is_file() or path.resolve().parent != folder.resolve():
         have = sorted(p.name[len(key) + 1:] for p in folder.glob(f"{key}.*"))
-        raise HTTPException(404, f"chunk {k} has no file {file!r}; it has: {', '.join(have)}")
+        raise HTTPException(404, f"{what} has no file {file!r}; it has: {', '.join(have)}")
     return FileResponse(path, media_type=_MEDIA.get(path.suffix, "application/octet-stream"))

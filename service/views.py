@@ -40,6 +40,9 @@ class JobOut(BaseModel):
     chunks: int
     chunks_3d: int
     chunks_2d: int
+    triplets: int = Field(description="training triplets: one per query frame of each chunk")
+    triplets_3d: int
+    triplets_2d: int
     video_id: str
     input: InputOut
     options: dict[str, Any]
@@ -70,7 +73,8 @@ def job_out(job: Job) -> JobOut:
         id=job.id, status=job.status, progress=round(float(job.progress or 0.0), 4), stage=job.stage,  # type: ignore[arg-type]
         attempts=job.attempts, max_attempts=job.max_attempts, error=job.error, created_at=iso(job.created_at) or "",
         started_at=iso(job.started_at), finished_at=iso(job.finished_at), chunks=job.chunks, chunks_3d=job.chunks_3d,
-        chunks_2d=job.chunks_2d, video_id=job.video_id, input=InputOut(name=job.input_name, bytes=job.input_bytes),
+        chunks_2d=job.chunks_2d, triplets=job.triplets, triplets_3d=job.triplets_3d, triplets_2d=job.triplets_2d,
+        video_id=job.video_id, input=InputOut(name=job.input_name, bytes=job.input_bytes),
         options=job.options, worker=worker, links=links)
 
 

@@ -96,6 +96,9 @@ class Job:
     chunks: int = 0
     chunks_3d: int = 0
     chunks_2d: int = 0
+    triplets: int = 0  # a chunk has one triplet per query frame
+    triplets_3d: int = 0
+    triplets_2d: int = 0
     lease_token: str | None = None
     lease_expires: float | None = None
     not_before: float | None = None

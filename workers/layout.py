@@ -29,7 +29,9 @@ from typing import Any
 
 ARCHIVE = "archive.tar"
 RESULT_INFO = "result.json"
-MANIFEST = "manifest.json"  # as traceforge.store's; not imported from there, which loads cv2 into the API
+# traceforge.schema is the contract's light module (no numpy/cv2), so the API may import it
+from traceforge.schema import MANIFEST, TRIPLET_FILES
+from traceforge.schema import read_manifest as _read_folder_manifest
 
 
 @dataclass(frozen=True)
@@ -81,8 +83,9 @@ def _fsync_dir(path: Path) -> None:
 def build_archive(attempt_dir: Path, video_id: str) -> tuple[int, str]:
     """Write ``attempt_dir/archive.tar`` from ``attempt_dir/video_id``; returns (bytes, sha256).
 
-    Members are ``<video_id>/<key>.<field>.<ext>`` sorted by name, so each chunk's files are
-    contiguous (a WebDataset sample), then ``<video_id>/manifest.json`` last. Only regular files,
+    Members are ``<video_id>/<key>.<field>.<ext>`` sorted by name, so each triplet's files (with its
+    chunk's extras on the first triplet) are contiguous (one WebDataset sample), then
+    ``<video_id>/manifest.json`` last. Only regular files,
     with fixed owner and mode, so the archive depends on the content alone (plus mtimes).
     """
     folder = attempt_dir / video_id
@@ -119,7 +122,7 @@ def finish_attempt(attempt_dir: Path, job_id: str, attempt: int, video_id: str, 
     size, digest = build_archive(attempt_dir, video_id)
     info = {"job_id": job_id, "attempt": attempt, "video_id": video_id, "archive_bytes": size,
             "archive_sha256": digest, "n_chunks": manifest.get("n_chunks", 0),
-            "keys": [c["key"] for c in manifest.get("chunks", [])]}
+            "n_triplets": manifest.get("n_triplets", 0), "keys": [t["key"] for t in manifest.get("triplets", [])]}
     tmp = attempt_dir / f".{RESULT_INFO}.tmp"
     tmp.write_text(json.dumps(info, indent=2) + "\n")
     os.replace(tmp, attempt_dir / RESULT_INFO)
@@ -130,13 +133,13 @@ class TornAttempt(RuntimeError):
     """An attempt folder disagrees with its own manifest or archive; it is never published."""
 
 
-# Files every chunk of the storage contract has (depth.png only with depth; previews are optional).
-CHUNK_FILES = ("rgb.jpg", "trace.npy", "valid.npy", "raw.npz", "json")
+# Files every triplet of the storage contract has (depth.png only with depth; previews are optional).
+CHUNK_FILES = TRIPLET_FILES
 
 
 def verify_attempt(attempt_dir: Path, video_id: str) -> None:
-    """Check, just before publishing, that ``attempt_dir`` is whole: its manifest's every chunk has its
-    files, and ``archive.tar`` (as ``result.json`` describes it) holds exactly the folder's files at
+    """Check, just before publishing, that ``attempt_dir`` is whole: every triplet key of every chunk
+    in its manifest has its files, and ``archive.tar`` (as ``result.json`` describes it) holds exactly the folder's files at
     their sizes. Raises :class:`TornAttempt` naming what is missing (e.g. files removed under a worker).
 
     Reads tar headers and directory entries only, so it is cheap enough to run while the store holds
@@ -150,10 +153,13 @@ def verify_attempt(attempt_dir: Path, video_id: str) -> None:
         raise TornAttempt(f"attempt is incomplete: {type(e).__name__} reading its manifest or result info") from e
     files = {p.relative_to(folder).as_posix(): p.stat().st_size for p in folder.rglob("*")
              if p.is_file() and not p.is_symlink()}
-    for chunk in manifest.get("chunks", []):
-        missing = [f for f in CHUNK_FILES if f"{chunk['key']}.{f}" not in files]
+    keys = [key for chunk in manifest.get("chunks", []) for key in chunk.get("triplets", [])]
+    if sorted(keys) != sorted(t.get("key") for t in manifest.get("triplets", [])):
+        raise TornAttempt("attempt is incomplete: its manifest's chunks and triplets disagree")
+    for key in keys:
+        missing = [f for f in TRIPLET_FILES if f"{key}.{f}" not in files]
         if missing:
-            raise TornAttempt(f"attempt is incomplete: chunk {chunk['key']} lacks {', '.join(missing)}")
+            raise TornAttempt(f"attempt is incomplete: triplet {key} lacks {', '.join(missing)}")
     archive = attempt_dir / ARCHIVE
     try:
         if archive.stat().st_size != info.get("archive_bytes"):
@@ -188,7 +194,5 @@ def publish(attempt_dir: Path, result_dir: Path, video_id: str | None = None) ->
 
 
 def read_manifest(paths: JobPaths, video_id: str) -> dict[str, Any] | None:
-    try:
-        return json.loads((paths.video_dir(video_id) / MANIFEST).read_text())
-    except (OSError, json.JSONDecodeError):
-        return None
+    """The published result's manifest (:func:`traceforge.schema.read_manifest` of its folder)."""
+    return _read_folder_manifest(paths.video_dir(video_id))

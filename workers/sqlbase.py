@@ -93,11 +93,20 @@ class SqlBase:
     def ping(self) -> None:
         self._query("SELECT 1 AS ok")
 
+    # Columns added after a store's first release: a database created before them gets them here.
+    ADDED_COLUMNS = (("jobs", "triplets", "INTEGER NOT NULL DEFAULT 0"),
+                     ("jobs", "triplets_3d", "INTEGER NOT NULL DEFAULT 0"),
+                     ("jobs", "triplets_2d", "INTEGER NOT NULL DEFAULT 0"))
+
     def init_schema(self) -> None:
         with self._tx() as c:
             self._lock_for_ddl(c)
             for stmt in self._ddl():
                 c.run(stmt)
+            for table, col, decl in self.ADDED_COLUMNS:
+                c.run(f"SELECT * FROM {table} WHERE 1 = 0")
+                if col not in {d[0] for d in c.cur.description}:
+                    c.run(f"ALTER TABLE {table} ADD COLUMN {col} {decl}")
 
     def _lock_for_ddl(self, c: "SqlCursor") -> None:
         """Serialise concurrent schema creation (PostgreSQL); SQLite's BEGIN IMMEDIATE already does."""

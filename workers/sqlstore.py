@@ -91,7 +91,7 @@ class SqlJobStore(SqlBase, JobStore):
                 raise StateError(row["status"], f"job is {row['status']}; only failed or canceled jobs can be retried")
             c.run("UPDATE jobs SET status = ?, attempts = 0, not_before = {now}, progress = 0, stage = 'queued', "
                   "error = NULL, started_at = NULL, finished_at = NULL, chunks = 0, chunks_3d = 0, "
-                  "chunks_2d = 0 WHERE id = ?", (QUEUED, job_id))
+                  "chunks_2d = 0, triplets = 0, triplets_3d = 0, triplets_2d = 0 WHERE id = ?", (QUEUED, job_id))
             self._event(c, job_id, 0, "retry", f"was {row['status']}")
             row = c.one("SELECT * FROM jobs WHERE id = ?", (job_id,))
         return Job.from_row(row)
@@ -195,10 +195,11 @@ class SqlJobStore(SqlBase, JobStore):
                 return False
             publish()
             c.run("UPDATE jobs SET status = ?, finished_at = {now}, progress = 1, stage = 'done', error = NULL, "
-                  "chunks = ?, chunks_3d = ?, chunks_2d = ?, lease_token = NULL, lease_expires = NULL, "
-                  "result_attempt = attempts WHERE id = ?",
+                  "chunks = ?, chunks_3d = ?, chunks_2d = ?, triplets = ?, triplets_3d = ?, triplets_2d = ?, "
+                  "lease_token = NULL, lease_expires = NULL, result_attempt = attempts WHERE id = ?",
                   (SUCCEEDED, int(summary.get("chunks", 0)), int(summary.get("chunks_3d", 0)),
-                   int(summary.get("chunks_2d", 0)), job_id))
+                   int(summary.get("chunks_2d", 0)), int(summary.get("triplets", 0)),
+                   int(summary.get("triplets_3d", 0)), int(summary.get("triplets_2d", 0)), job_id))
             self._event(c, job_id, row["attempts"], "succeeded", None)
             for name, value in summary.get("counters", {}).items():
                 self._add_counter(c, name, value)

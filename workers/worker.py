@@ -252,14 +252,19 @@ def _attempt_dirs(paths: JobPaths) -> list[tuple[int, Path]]:
 
 
 def _summary(manifest: dict[str, Any]) -> dict[str, Any]:
-    """Chunk counts for the job row and metric counters, committed with the success."""
+    """Chunk and triplet counts for the job row and metric counters, committed with the success.
+    A chunk is 3D when its first triplet (from the chunk's start) is."""
+    chunks = manifest.get("chunks", [])
+    c3d = sum(c.get("mode") == "3d" for c in chunks)
     counters: dict[str, float] = {"jobs_succeeded": 1, "chunks": manifest.get("n_chunks", 0),
+                                  "triplets": manifest.get("n_triplets", 0),
                                   "job_seconds_sum": float(manifest.get("wall_s", 0.0)), "job_seconds_count": 1}
     for stage, sec in (manifest.get("timings_s") or {}).items():
         counters[f"stage_seconds_sum:{stage}"] = float(sec)
         counters[f"stage_seconds_count:{stage}"] = 1
-    return {"chunks": manifest.get("n_chunks", 0), "chunks_3d": manifest.get("n_3d", 0),
-            "chunks_2d": manifest.get("n_2d", 0), "counters": counters}
+    return {"chunks": len(chunks), "chunks_3d": c3d, "chunks_2d": len(chunks) - c3d,
+            "triplets": manifest.get("n_triplets", 0), "triplets_3d": manifest.get("n_3d", 0),
+            "triplets_2d": manifest.get("n_2d", 0), "counters": counters}
 
 
 def _preload() -> None:

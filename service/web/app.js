@@ -167,6 +167,7 @@ async function refreshJobs() {
         el("td", {}, j.stage || ""),
         progressCell(j),
         el("td", {}, `${j.chunks} (${j.chunks_3d}/${j.chunks_2d})`),
+        el("td", {}, `${j.triplets} (${j.triplets_3d}/${j.triplets_2d})`),
         el("td", {}, when(j.created_at)));
       tr.addEventListener("click", () => { location.hash = `#/jobs/${j.id}`; });
       return tr;
@@ -220,6 +221,8 @@ async function chunkPicture(jobId, k, files, caption) {
   return fig;
 }
 
+let chunkKeys = null;  // the shown job's triplet keys per chunk (manifest)
+
 async function renderChunk(jobId, k, seq) {
   const box = el("section", { class: "chunk", "data-chunk": k }, el("h3", {}, `Chunk ${k}`));
   $("chunks").append(box);
@@ -230,9 +233,13 @@ async function renderChunk(jobId, k, seq) {
   try {
     const meta = await (await api(`/v1/jobs/${jobId}/chunks/${k}/json`)).json();
     if (seq !== viewSeq) return;
-    const [a, b] = meta.frames || [];
+    // The chunk route serves the chunk's first triplet (reference frame = the chunk's start).
+    const [a, b] = meta.chunk_frames || meta.frames || [];
+    const keys = (chunkKeys && chunkKeys[k]) || [];
     const facts = `${meta.mode === "3d" ? "3D" : "2D"}${meta.scale ? ", " + meta.scale + " scale" : ""}` +
-      `, frames ${a}–${b}, tracker ${meta.tracker || "?"}, pose ${(meta.pose && meta.pose.source) || "none"}`;
+      `, frames ${a}–${b}, ${keys.length} triplet${keys.length === 1 ? "" : "s"}` +
+      (keys.length ? ` (reference frames ${keys.map((x) => Number(x.split("-").pop())).join(", ")})` : "") +
+      `, tracker ${meta.tracker || "?"}, pose ${(meta.pose && meta.pose.source) || "none"}`;
     box.insertBefore(el("p", { class: "muted" }, facts + (meta.reason ? ` (${meta.reason})` : "")), pics);
     const instr = meta.instructions || [];
     const list = el("ul", { class: "instructions" });
@@ -252,6 +259,7 @@ function renderFacts(job) {
     ["progress", el("span", {}, el("progress", { max: 1, value: job.status === "succeeded" ? 1 : job.progress }), " ",
       pct(job.status === "succeeded" ? 1 : job.progress))],
     ["chunks", `${job.chunks} (${job.chunks_3d} 3D, ${job.chunks_2d} 2D)`],
+    ["triplets", `${job.triplets} (${job.triplets_3d} 3D, ${job.triplets_2d} 2D)`],
     ["attempts", `${job.attempts} of ${job.max_attempts}`],
     ["input", `${job.input.name} (${kb(job.input.bytes)})`],
     ["created", when(job.created_at)],
@@ -290,6 +298,12 @@ async function showJob(jobId) {
       download.hidden = false;
       download.onclick = () => downloadArchive(job);
       const n = Math.min(job.chunks, MAX_CHUNKS_SHOWN);
+      try {  // each chunk's triplet keys, from the manifest
+        const man = await (await api(`/v1/jobs/${job.id}/manifest`)).json();
+        chunkKeys = (man.chunks || []).map((c) => c.triplets || []);
+      } catch (e) {
+        chunkKeys = null;
+      }
       if (job.chunks === 0) $("chunks").append(el("p", { class: "muted" }, "This job produced no chunks."));
       if (job.chunks > n) $("chunks").append(el("p", { class: "muted" }, `Showing the first ${n} of ${job.chunks} chunks.`));
       for (let k = 0; k < n && seq === viewSeq; k++) await renderChunk(job.id, k, seq);

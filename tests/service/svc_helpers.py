@@ -105,7 +105,8 @@ def wait_job(client: httpx.Client, job_id: str, timeout: float = 60, until=TERMI
 
 
 def check_archive(data: bytes, video_id: str) -> dict:
-    """Open a job archive as a WebDataset shard; check manifest and every chunk's files. Returns the manifest."""
+    """Open a job archive as a WebDataset shard; check manifest and every triplet's files, and that its
+    samples are the triplets and nothing else. Returns the manifest."""
     import numpy as np
 
     with tarfile.open(fileobj=BytesIO(data)) as tar:
@@ -115,7 +116,9 @@ def check_archive(data: bytes, video_id: str) -> dict:
         assert names[-1] == f"{video_id}/manifest.json", names[-3:]
         manifest = json.loads(tar.extractfile(names[-1]).read())
         assert manifest["status"] == "done" and manifest["n_chunks"] == len(manifest["chunks"]) > 0
-        keys = [f"{video_id}/{c['key']}" for c in manifest["chunks"]]
+        assert manifest["contract"] == 2 and manifest["n_triplets"] == len(manifest["triplets"])
+        keys = [f"{video_id}/{t['key']}" for t in manifest["triplets"]]
+        assert keys == [f"{video_id}/{k}" for c in manifest["chunks"] for k in c["triplets"]]
         # WebDataset: a sample's files are contiguous and share the prefix before the first dot.
         seen: list[str] = []
         for n in names[:-1]:
@@ -124,7 +127,7 @@ def check_archive(data: bytes, video_id: str) -> dict:
             if not seen or seen[-1] != k:
                 assert k not in seen, f"files of {k} are not contiguous"
                 seen.append(k)
-        assert [k for k in seen if k in keys] == keys
+        assert seen == keys  # one sample per triplet, and no other sample
         assert len(names) == len(set(names)), "duplicate members"
         for k in keys:
             for field in ("rgb.jpg", "trace.npy", "valid.npy", "raw.npz", "json"):

@@ -28,7 +28,8 @@ def test_upload_process_download(server, alice, clips):
     assert ar.status_code == 200 and ar.headers["content-type"] == "application/x-tar"
     assert int(ar.headers["content-length"]) == len(ar.content)
     manifest = check_archive(ar.content, "clip")
-    assert manifest["n_chunks"] == 2
+    assert manifest["n_chunks"] == 2 and done["triplets"] == manifest["n_triplets"] > 2
+    assert done["triplets_3d"] + done["triplets_2d"] == done["triplets"]
 
     # Sidecar options reached the pipeline: the instruction and the intrinsics are in the chunk metadata.
     meta = alice.get(f"/v1/jobs/{job['id']}/chunks/0/json").json()
@@ -39,7 +40,15 @@ def test_upload_process_download(server, alice, clips):
     trace = np.load(BytesIO(alice.get(f"/v1/jobs/{job['id']}/chunks/0/trace.npy").content))
     assert trace.shape[1] == meta["steps"]
     m = alice.get(f"/v1/jobs/{job['id']}/manifest").json()
-    assert [c["key"] for c in m["chunks"]] == ["clip-0000", "clip-0001"]
+    assert [c["triplets"][0] for c in m["chunks"]] == [f"clip-{k:04d}-{c['frames'][0]:06d}" for k, c in enumerate(m["chunks"])]
+    # the chunk route serves the chunk's first triplet; the triplet route any triplet the manifest lists
+    assert meta["ref_frame"] == m["chunks"][0]["frames"][0] and meta["query"] == 0
+    last = m["triplets"][-1]
+    tm = alice.get(f"/v1/jobs/{job['id']}/triplets/{last['key']}/json").json()
+    assert tm["ref_frame"] == last["ref_frame"] and tm["frames"] == last["frames"]
+    assert alice.get(f"/v1/jobs/{job['id']}/triplets/{last['key']}/rgb.jpg").content[:2] == b"\xff\xd8"
+    assert alice.get(f"/v1/jobs/{job['id']}/triplets/clip-9999-000000/json").status_code == 404
+    assert alice.get(f"/v1/jobs/{job['id']}/triplets/{last['key']}/a..b").status_code == 400
 
     # Range requests on the archive are consistent with the full download.
     size = len(ar.content)

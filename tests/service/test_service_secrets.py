@@ -134,7 +134,7 @@ def test_outputs_show_no_secret_endpoint_or_server_path(operator_server, clips):
     assert manifest["source"] == "clip.mp4" and manifest["source_extra"]["sidecar"] == "clip.json"
     assert manifest["config"]["instructions"]["base_url"] == "(set by the server)"
     chunks = [json.loads(t) for n, t in jsons.items() if not n.endswith("manifest.json")]
-    assert len(chunks) == manifest["n_chunks"]
+    assert len(chunks) == manifest["n_triplets"]  # one JSON per triplet
     for chunk in chunks:
         assert chunk["source"] == "clip.mp4"
         assert {i["style"] for i in chunk["instructions"]} >= {"human", "imperative"}, chunk["instructions"]

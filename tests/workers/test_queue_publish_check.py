@@ -32,21 +32,26 @@ def test_claim_numbers_keep_counting_across_retries(store, new_job):
 
 
 def _attempt(tmp_path, video_id: str = "clip", n_chunks: int = 2):
-    """A small but complete attempt folder, as the pipeline leaves it, made publishable."""
+    """A small but complete attempt folder, as the pipeline leaves it (contract v2: two triplets per
+    chunk, the chunk's extra on its first), made publishable."""
     work = tmp_path / "attempts" / "1"
     folder = work / video_id
     folder.mkdir(parents=True)
-    chunks = []
+    chunks, triplets = [], []
     for k in range(n_chunks):
-        key = f"{video_id}-{k:04d}"
-        for f in (*CHUNK_FILES, "start.jpg"):
-            path = folder / f"{key}.{f}"
-            if f == "trace.npy":
-                np.save(path, np.zeros((400, 32, 3), np.float32))
-            else:
-                path.write_bytes(f"{key} {f}".encode())
-        chunks.append({"key": key, "frames": [16 * k, 16 * k + 16], "mode": "3d", "reason": None})
-    manifest = {"video_id": video_id, "status": "done", "n_chunks": n_chunks, "chunks": chunks}
+        keys = [f"{video_id}-{k:04d}-{f:06d}" for f in (16 * k, 16 * k + 5)]
+        for key in keys:
+            for f in (*CHUNK_FILES, "start.jpg") if key == keys[0] else CHUNK_FILES:
+                path = folder / f"{key}.{f}"
+                if f == "trace.npy":
+                    np.save(path, np.zeros((400, 32, 3), np.float32))
+                else:
+                    path.write_bytes(f"{key} {f}".encode())
+            triplets.append({"key": key, "chunk": k, "ref_frame": int(key[-6:]), "frames": [int(key[-6:]), 16 * k + 16],
+                             "mode": "3d", "reason": None})
+        chunks.append({"chunk": k, "frames": [16 * k, 16 * k + 16], "mode": "3d", "reason": None, "triplets": keys})
+    manifest = {"video_id": video_id, "status": "done", "n_chunks": n_chunks, "chunks": chunks,
+                "n_triplets": len(triplets), "triplets": triplets}
     (folder / "manifest.json").write_text(json.dumps(manifest))
     finish_attempt(work, "job", 1, video_id, manifest)
     return work, folder
@@ -57,22 +62,30 @@ def test_whole_attempt_passes_and_publishes(tmp_path):
     verify_attempt(work, "clip")
     publish(work, tmp_path / "result", "clip")
     with tarfile.open(tmp_path / "result" / "archive.tar") as tar:
-        assert len(tar.getnames()) == 2 * (len(CHUNK_FILES) + 1) + 1
+        assert len(tar.getnames()) == 2 * (2 * len(CHUNK_FILES) + 1) + 1
 
 
 @pytest.mark.parametrize("tear,needle", [
-    ("before_archive", "chunk clip-0000 lacks trace.npy"),
-    ("after_archive", "archive and files disagree on clip-0000.start.jpg"),
+    ("before_archive", "triplet clip-0000-000000 lacks trace.npy"),
+    ("later_triplet", "triplet clip-0001-000021 lacks json"),
+    ("manifest_disagrees", "chunks and triplets disagree"),
+    ("after_archive", "archive and files disagree on clip-0000-000000.start.jpg"),
     ("archive_cut", "archive's size differs"),
 ])
 def test_torn_attempt_is_refused(tmp_path, tear, needle):
     work, folder = _attempt(tmp_path)
-    if tear == "before_archive":
-        (folder / "clip-0000.trace.npy").unlink()
+    if tear in ("before_archive", "later_triplet", "manifest_disagrees"):
         manifest = json.loads((folder / "manifest.json").read_text())
-        finish_attempt(work, "job", 1, "clip", manifest)  # the archive is rebuilt without the file
+        if tear == "before_archive":
+            (folder / "clip-0000-000000.trace.npy").unlink()
+        elif tear == "later_triplet":
+            (folder / "clip-0001-000021.json").unlink()
+        else:
+            manifest["triplets"].pop()
+            (folder / "manifest.json").write_text(json.dumps(manifest))
+        finish_attempt(work, "job", 1, "clip", manifest)  # the archive is rebuilt as the folder is now
     elif tear == "after_archive":
-        (folder / "clip-0000.start.jpg").unlink()  # an optional file: only the archive tells
+        (folder / "clip-0000-000000.start.jpg").unlink()  # an optional file: only the archive tells
     else:
         with open(work / "archive.tar", "r+b") as f:
             f.truncate(1024)
@@ -87,7 +100,7 @@ def test_a_failed_publish_check_rolls_the_success_back(store, new_job, tmp_path)
     job = store.create_job(new_job())[0]
     claimed = store.claim(W, 30)
     work, folder = _attempt(tmp_path)
-    (folder / "clip-0001.json").unlink()
+    (folder / "clip-0001-000016.json").unlink()
     paths = JobPaths(tmp_path, job.id)
     with pytest.raises(TornAttempt):
         store.succeed(job.id, claimed.lease_token, {"chunks": 2}, lambda: publish(work, paths.result, "clip"))

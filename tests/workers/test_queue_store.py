@@ -210,3 +210,21 @@ def test_schema_init_is_idempotent(store_url):
     b = open_store(data, url)  # a second process starting up
     a.close()
     b.close()
+
+
+def test_a_database_from_before_triplets_gets_the_new_columns(tmp_path):
+    """A job table created before the triplet counts existed is extended, its rows kept (counts 0)."""
+    import sqlite3
+
+    from workers.sqlite_store import DDL, SqliteJobStore
+
+    old = "\n".join(line for line in DDL.splitlines() if not line.strip().startswith("triplets"))
+    path = tmp_path / "old.db"
+    conn = sqlite3.connect(path)
+    conn.executescript(old)
+    conn.close()
+    store = SqliteJobStore(path)
+    store.init_schema()
+    store.init_schema()  # twice: nothing to add the second time
+    cols = {r[1] for r in sqlite3.connect(path).execute("PRAGMA table_info(jobs)")}
+    assert {"triplets", "triplets_3d", "triplets_2d", "chunks"} <= cols

@@ -52,7 +52,9 @@ def test_success_publishes_one_complete_result(store_url, store, fast_cfg, clip_
         names = tar.getnames()
     assert names[-1] == "clip/manifest.json"
     keys = {n.split("/")[1].split(".")[0] for n in names[:-1]}
-    assert keys == {"clip-0000", "clip-0001"}
+    manifest = json.loads((paths.result / "clip" / "manifest.json").read_text())
+    assert keys == {t["key"] for t in manifest["triplets"]} and {k[:9] for k in keys} == {"clip-0000", "clip-0001"}
+    assert got.triplets == len(keys) > 2 and got.triplets_3d + got.triplets_2d == got.triplets
     info = json.loads((paths.result / "result.json").read_text())
     assert info["attempt"] == 1 and info["archive_bytes"] == paths.archive.stat().st_size
     assert [e["kind"] for e in store.events(job.id)].count("succeeded") == 1
