@@ -1,6 +1,9 @@
 """Previews of a chunk: the 2D tracks drawn over the chunk's frames, and the 3D trace as a picture.
 
-Three files per chunk, beside the storage contract's files (they are extras; nothing reads them):
+Three files per chunk, beside the storage contract's files (they are extras; nothing reads them).
+They show the chunk's first triplet (reference frame = the chunk's start, so its tracks and trace
+cover the whole chunk) and are named by its key, so an archive groups them with that triplet; the
+chunk's other triplets (later query frames) have no preview of their own:
 
 - ``<key>.preview.mp4``: H.264 (PyAV, yuv420p) of the chunk's frames with the tracks drawn on;
 - ``<key>.preview.gif``: the same, small (at most 320 px wide, at most 48 frames), for web pages;

@@ -68,7 +68,7 @@ def test_foxglove_3d(out, tmp_path):
     times = [m[2] for m in msgs]
     assert times == sorted(times)
 
-    key = "scene_tum-0000"
+    key = "scene_tum-0000-000000"  # the chunk's first triplet is what the export shows
     meta = json.loads((folder / f"{key}.json").read_text())
     K = np.array(meta["K"])
     img = next(m[3] for m in msgs if m[0] == "/camera/image")

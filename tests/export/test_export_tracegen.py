@@ -23,6 +23,8 @@ from traceforge.synthetic.writers import write_tum, write_video
 
 from scenetools import fixed_config
 
+# 48 frames in 24-frame windows, query stride 5: triplets at these reference frames
+REFS = [0, 5, 10, 15, 24, 29, 34, 39]
 
 
 
@@ -36,9 +38,9 @@ def out(rgbd_scene, tmp_path_factory):
     write_video(root / "clip.mp4", seq.rgb[:24], seq.fps)
     o = root / "out"
     for name in ("scene_a", "scene_b"):
-        assert process_input(root / name, o, name, fixed_config())["n_3d"] == 2
+        assert process_input(root / name, o, name, fixed_config())["n_3d"] == 8
     cfg2d = fixed_config(pose="none")  # the RGB-only clip stands for a 2D chunk
-    assert process_input(root / "clip.mp4", o, "clip", cfg2d)["n_2d"] == 1
+    assert process_input(root / "clip.mp4", o, "clip", cfg2d)["n_2d"] == 4
     return o
 
 
@@ -89,8 +91,9 @@ def test_tracegen_layout_and_reading(out, tmp_path):
     assert sorted(p.name for p in dest.iterdir()) == ["scene_a", "scene_b"]  # the 2D-only video is skipped
     r = emulate_loader(dest)
     ids = sorted(r["samples"])
-    assert ids == [(v, f"{v}-{k:04d}") for v in ("scene_a", "scene_b") for k in range(2)]
-    # episode-level split: every chunk of a video is on one side
+    # one sample per triplet, named by its key
+    assert ids == [(v, f"{v}-{f // 24:04d}-{f:06d}") for v in ("scene_a", "scene_b") for f in REFS]
+    # episode-level split: every triplet of a video is on one side
     assert sum(len(v) for v in r["split"].values()) == 2
     for (vid, key), s in r["samples"].items():
         folder = out / vid
@@ -103,7 +106,8 @@ def test_tracegen_layout_and_reading(out, tmp_path):
         assert d["traj"].shape == (400, 128, 3) and d["traj"].dtype == np.float32
         assert d["traj_2d"].shape == (400, 128, 2) and d["valid_steps"].shape == (128,)
         assert d["valid_steps"].dtype == bool and s["valid_steps"] == meta["retime"]["real_steps"] == 32
-        assert d["frame_index"].dtype == np.int64 and d["frame_index"].tolist() == [meta["frames"][0]]
+        assert d["frame_index"].dtype == np.int64 and d["frame_index"].tolist() == [meta["ref_frame"]]
+        assert meta["ref_frame"] == int(key[-6:])  # frame_index = f, the triplet's own frame
         assert d["image_path"].dtype == np.dtype("<U50") and d["image_path"][0] == f"images/{key}.png"
         # steps 32.. are padding
         assert np.all(d["traj"][:, 32:] == -np.inf) and not s["mask"][:, 32:].any()
@@ -131,11 +135,11 @@ def test_tracegen_options(out, tmp_path):
     dest = tmp_path / "tg2"
     summ = export_tracegen(out, dest, include_2d=True, gaps="neginf", depth_png=True)
     assert sorted(p.name for p in dest.iterdir()) == ["clip", "scene_a", "scene_b"]
-    assert summ["clip"]["samples"] == ["clip-0000"]
-    d2 = np.load(dest / "clip" / "samples" / "clip-0000.npz")
+    assert summ["clip"]["samples"] == [f"clip-0000-{f:06d}" for f in (0, 5, 10, 15)]
+    d2 = np.load(dest / "clip" / "samples" / "clip-0000-000005.npz")
     assert d2["traj"].shape == (400, 128, 2)  # the loader appends Z = 0 with mask False itself
     assert not (dest / "clip" / "depth").exists()
-    key = "scene_a-0000"
+    key = "scene_a-0001-000029"
     valid = np.load(out / "scene_a" / f"{key}.valid.npy")
     d = np.load(dest / "scene_a" / "samples" / f"{key}.npz")
     assert np.array_equal(np.isfinite(d["traj"][:, :32, 0]), valid)  # neginf: every invalid step is -inf
@@ -171,18 +175,31 @@ def test_upstream_loader(out, tmp_path):
     if not src or not (Path(src) / "dataio" / "datasets.py").exists():
         pytest.skip("upstream TraceGen not available: set TRACEGEN_SRC to a checkout of jayLEE0301/TraceGen "
                     "(its loader also needs torch, PIL and tqdm); the emulated reader above covers the layout")
-    pytest.importorskip("torch")
+    torch = pytest.importorskip("torch")
     pytest.importorskip("tqdm")
+    import importlib.util
+
     from traceforge.export.tracegen import export_tracegen
 
     dest = tmp_path / "tg"
     export_tracegen(out, dest)
-    sys.path.insert(0, src)
-    try:
-        from dataio.datasets import EpisodePointDataset
-    finally:
-        sys.path.remove(src)
-    ds = EpisodePointDataset([str(dest)], split="train", val_split=0.0, use_cache=False,
-                             cache_dir=str(tmp_path / "cache"))
+    # datasets.py alone (the package's __init__ also imports its torchvision transforms)
+    spec = importlib.util.spec_from_file_location("tracegen_datasets", Path(src) / "dataio" / "datasets.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+
+    def identity(image, keypoints, trajectories, depth):  # the loader's transform contract, no resizing
+        return {"image": torch.from_numpy(np.asarray(image, np.float32)).permute(2, 0, 1), "keypoints": keypoints,
+                "trajectories": trajectories, "depth": None if depth is None else torch.from_numpy(depth)[None]}
+
+    ds = mod.EpisodePointDataset([str(dest)], split="train", val_split=0.0, use_cache=False, transform=identity,
+                                 cache_dir=str(tmp_path / "cache"))
     info = ds.get_episode_info()
-    assert info["num_episodes"] == 2 and info["num_samples"] == 4
+    assert info["num_episodes"] == 2 and info["num_samples"] == 2 * len(REFS)
+    frames = []
+    for i in range(len(ds)):  # every sample loads (the loader would silently skip to the next on error)
+        item = ds[i]
+        frames.append((item["episode_id"], item["frame_id"]))
+        assert item["trajectory"].shape == (400, ds.trajectory_horizon + 1, 3) and item["is_depth_valid"] == 1
+        assert int(item["valid_steps"]) == 32 and item["trajectory_mask"][:, :32].any()
+    assert len(set(frames)) == len(ds)

@@ -24,10 +24,11 @@ def outputs(rgbd_scene, tmp_path_factory):
     write_tum(root / "scene_tum", seq.rgb, seq.depth, seq.K, seq.fps, cam_from_world=seq.cam_from_world)
     write_video(root / "clip.mp4", seq.rgb, seq.fps)
     out = root / "out"
-    assert process_input(root / "scene_tum", out, "scene_tum", fixed_config())["n_3d"] == 2
+    m = process_input(root / "scene_tum", out, "scene_tum", fixed_config())
+    assert m["n_chunks"] == 2 and m["n_3d"] == m["n_triplets"] == 8
     cfg2d = fixed_config(pose="none")  # the RGB-only clip stands for a 2D chunk
     m2 = process_input(root / "clip.mp4", out, "clip", cfg2d)
-    assert m2["n_2d"] == m2["n_chunks"] >= 1
+    assert m2["n_2d"] == m2["n_triplets"] >= m2["n_chunks"] >= 1
     return seq, out
 
 
@@ -45,7 +46,7 @@ def test_write_previews(outputs, video_id, tmp_path):
     from traceforge.preview import write_previews
 
     seq, out = outputs
-    key = f"{video_id}-0000"
+    key = f"{video_id}-0000-000000"  # previews belong to the chunk's first triplet
     meta, raw = _load(out / video_id, key)
     a, b = meta["frames"]
     # write beside a copy of the trace so write_previews finds trace.npy/valid.npy by stem
@@ -72,7 +73,7 @@ def test_colours_and_hidden_points(outputs):
     from traceforge.preview import overlay_frames, point_colours
 
     seq, out = outputs
-    meta, raw = _load(out / "scene_tum", "scene_tum-0000")
+    meta, raw = _load(out / "scene_tum", "scene_tum-0000-000000")
     col = point_colours(raw, meta)
     z = raw["uvz_ref"][0, :, 2]
     near, far = np.nanargmin(z), np.nanargmax(z)
@@ -87,7 +88,7 @@ def test_colours_and_hidden_points(outputs):
     ys, xs = np.nonzero(ov[3].max(-1))
     u, v = raw["uv"][3, 210]
     assert ys.size > 0 and np.all(np.abs(xs - u) < 12) and np.all(np.abs(ys - v) < 12)
-    meta2d, raw2d = _load(out / "clip", "clip-0000")
+    meta2d, raw2d = _load(out / "clip", "clip-0000-000000")
     c2 = point_colours(raw2d, meta2d)
     assert not np.array_equal(c2[0], c2[399])  # by index
 
@@ -96,10 +97,10 @@ def test_preview_files_bytes(outputs):
     from traceforge.preview import preview_files
 
     seq, out = outputs
-    meta, raw = _load(out / "scene_tum", "scene_tum-0001")
+    meta, raw = _load(out / "scene_tum", "scene_tum-0001-000029")
     a, b = meta["frames"]
-    files = preview_files(seq.rgb[a:b], raw, meta, np.load(out / "scene_tum" / "scene_tum-0001.trace.npy"),
-                          np.load(out / "scene_tum" / "scene_tum-0001.valid.npy"))
+    files = preview_files(seq.rgb[a:b], raw, meta, np.load(out / "scene_tum" / "scene_tum-0001-000029.trace.npy"),
+                          np.load(out / "scene_tum" / "scene_tum-0001-000029.valid.npy"))
     assert set(files) == {"preview.mp4", "preview.gif", "trace3d.png"}
     assert files["trace3d.png"][:8] == b"\x89PNG\r\n\x1a\n" and files["preview.gif"][:3] == b"GIF"
 

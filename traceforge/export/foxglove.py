@@ -9,10 +9,13 @@ Messages use the official Foxglove schemas, protobuf-encoded (``foxglove-schemas
 | ``/camera/image`` | ``foxglove.CompressedImage`` (the stored JPEG, unchanged) | each chunk start |
 | ``/camera/calibration`` | ``foxglove.CameraCalibration`` (K, plumb_bob, zero distortion) | each chunk start, when K is known |
 | ``/depth/points`` | ``foxglove.PointCloud`` (x, y, z float32 + red, green, blue, alpha uint8) in ``ref_camera`` | each chunk start, when a depth PNG exists |
-| ``/traces`` | ``foxglove.SceneUpdate``: one ``SceneEntity`` (id = chunk key) of ``LINE_STRIP`` lines | every trace step of a 3D chunk |
+| ``/traces`` | ``foxglove.SceneUpdate``: one ``SceneEntity`` (id = triplet key) of ``LINE_STRIP`` lines | every trace step of a 3D chunk |
 
-Only the reference frame of each chunk is stored, so the image and the point cloud are published once
-per chunk at its start. Each chunk's reference camera is its own world frame (chunks are not
+What is shown: each chunk's FIRST triplet (reference frame = the chunk's start, trace over the whole
+chunk). A chunk's other triplets (one per query frame) overlap it in time and each lives in its own
+reference camera, so playing them on one timeline would interleave unrelated frames; they are in the
+output folder and the archive. Only each triplet's reference frame is stored, so the image and the
+point cloud are published once per chunk at its start. Each chunk's reference camera is its own world frame (chunks are not
 registered to each other), so every chunk is shown in the same ``ref_camera`` frame; ``/tf`` turns
 OpenCV camera axes (x right, y down, z forward) into a z-up ``world`` (x forward, y left, z up).
 
@@ -28,6 +31,8 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+
+from ..schema import TripletMeta, read_manifest
 
 import cv2
 import numpy as np
@@ -114,7 +119,9 @@ def export_foxglove(folder: Path | str, out: Path | str, point_stride: int = 2, 
     from mcap_protobuf.writer import Writer
 
     folder = Path(folder)
-    manifest = json.loads((folder / "manifest.json").read_text())
+    manifest = read_manifest(folder) or {}
+    if manifest.get("status") == "done" and "triplets" not in manifest:
+        raise ValueError(f"{folder}: not a storage-contract v2 output (re-run `traceforge process`)")
     if manifest.get("status") != "done":
         raise ValueError(f"{folder}: not a completed output (status {manifest.get('status')!r})")
     out = Path(out)
@@ -136,8 +143,8 @@ def export_foxglove(folder: Path | str, out: Path | str, point_stride: int = 2, 
 
         prev_entity = None
         for ch in manifest["chunks"]:
-            key = ch["key"]
-            meta = json.loads((folder / f"{key}.json").read_text())
+            key = ch["triplets"][0]  # the chunk's first triplet (see the module docstring)
+            meta = TripletMeta.model_validate(json.loads((folder / f"{key}.json").read_text())).model_dump()
             fps = float(meta.get("fps") or 30.0)
             t0 = _ns(meta["frames"][0] / fps)
             put(TOPICS["tf"], FrameTransform(

@@ -1,20 +1,23 @@
 """Export ``OUT`` to the episode layout read by the public TraceGen training code
 (``jayLEE0301/TraceGen``, ``dataio/datasets.py``, ``EpisodePointDataset``).
 
-Layout (one episode per video; every chunk of the video is one sample of that episode)::
+Layout (one episode per video; every triplet of the video, i.e. every query frame f of every chunk,
+is one sample of that episode; ``<key>`` is the triplet key ``<video_id>-<k:04d>-<f:06d>``)::
 
-    DIR/<video_id>/images/<key>.png            RGB reference frame
+    DIR/<video_id>/images/<key>.png            RGB reference frame (frame f)
     DIR/<video_id>/samples/<key>.npz           keypoints (400,2) f32 px, traj (400,128,3) f32 (u,v,Z),
                                                traj_2d (400,128,2) f32, valid_steps (128,) bool,
-                                               frame_index (1,) int64, image_path (1,) <U50
+                                               frame_index (1,) int64 = f, image_path (1,) <U50
     DIR/<video_id>/depth/<key>_raw.npz         depth (H,W) float32 metres, 0 = unknown (when a depth PNG exists)
     DIR/<video_id>/depth/<key>.png             optional (depth_png=True): uint16 metres x 10000, clipped at 65535
     DIR/<video_id>/three_instructions.json     instruction_1..3 (when the video has instructions)
 
 The upstream loader pairs ``images/*.png`` with ``samples/<stem>.npz`` (and ``depth/<stem>_raw.npz``
 when present), reads ``keypoints``, ``traj`` and ``valid_steps``, and masks ``traj != -inf``.
-Because it splits train/val at the episode level, making each video one episode keeps all chunks of
-one video on the same side of the split.
+Because it splits train/val at the episode level, making each video one episode keeps all triplets
+of one video (which overlap in time) on the same side of the split. The reference code names samples
+``<video>_<frame>``; the triplet key is used instead because, with overlapping fixed windows, one
+frame can be a query frame of two chunks (the loader only pairs files by stem).
 
 Invalid steps (see ``docs/exports.md``): steps after a point's last valid step are ``-inf`` (the
 loader fills them with the last valid value and masks them out, its own convention). Interior and
@@ -23,7 +26,7 @@ or the first valid one for leading gaps), because the loader turns the trajector
 and an interior ``-inf`` would make infinite deltas at the next valid step. ``gaps="neginf"`` writes
 ``-inf`` at every invalid step instead. A point with no valid step is ``-inf`` throughout.
 
-2D chunks are skipped by default. With ``include_2d=True`` they are written with a 2-channel
+2D triplets are skipped by default. With ``include_2d=True`` they are written with a 2-channel
 ``traj`` (400,128,2): the upstream loader itself appends Z = 0 with mask False to 2-channel
 trajectories. Their u, v are in each frame's own pixels (camera motion not compensated).
 """
@@ -35,6 +38,8 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+
+from ..schema import TripletMeta, read_manifest
 
 HORIZON = 128
 N_KPS = 400
@@ -109,21 +114,24 @@ def _write_png_rgb(path: Path, rgb_bgr: np.ndarray) -> None:
 
 def export_episode(folder: Path, dest: Path, include_2d: bool = False, gaps: str = "hold",
                    depth_png: bool = False) -> dict:
-    """One video folder -> one episode folder. Returns ``{"samples": [...], "skipped": [...]}``."""
+    """One video folder -> one episode folder, one sample per triplet of the manifest.
+    Returns ``{"samples": [...], "skipped": [...]}``."""
     from ..geometry import grid_points
 
     folder, dest = Path(folder), Path(dest)
-    manifest = json.loads((folder / "manifest.json").read_text())
+    manifest = read_manifest(folder)
+    if manifest is None or "triplets" not in manifest:
+        raise ValueError(f"{folder}: no storage-contract v2 manifest (re-run `traceforge process`)")
     written, skipped = [], []
     instructions = None
-    for ch in manifest["chunks"]:
-        key = ch["key"]
-        meta = json.loads((folder / f"{key}.json").read_text())
+    for entry in manifest["triplets"]:
+        key = entry["key"]
+        meta = TripletMeta.model_validate(json.loads((folder / f"{key}.json").read_text())).model_dump()
         if instructions is None and meta.get("instructions"):
             instructions = map_instructions(meta["instructions"]) or None
         is3d = meta.get("mode") == "3d"
         if not is3d and not include_2d:
-            skipped.append({"key": key, "why": "2d chunk (use include_2d)"})
+            skipped.append({"key": key, "why": "2d triplet (use include_2d)"})
             continue
         trace = np.load(folder / f"{key}.trace.npy")
         valid = np.load(folder / f"{key}.valid.npy")
@@ -147,7 +155,7 @@ def export_episode(folder: Path, dest: Path, include_2d: bool = False, gaps: str
         np.savez_compressed(
             dest / "samples" / f"{key}.npz",
             keypoints=kp, traj=traj, traj_2d=np.ascontiguousarray(traj[..., :2]), valid_steps=valid_steps,
-            frame_index=np.array([int(meta.get("ref_frame", meta["frames"][0]))], np.int64),
+            frame_index=np.array([int(meta["ref_frame"])], np.int64),
             image_path=np.array([f"images/{key}.png"], dtype="<U50"))
         dpath = folder / f"{key}.depth.png"
         if dpath.exists():
