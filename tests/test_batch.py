@@ -93,7 +93,7 @@ def test_killed_batch_resumes_without_taking_partial_output(small, tmp_path):
     assert "skipped" in r.stdout
     for i in range(4):
         m = manifest(out, f"rec{i}")
-        assert m["status"] == "done" and m["n_chunks"] == len(list((out / f"rec{i}").glob("*.trace.npy")))
+        assert m["status"] == "done" and m["n_triplets"] == len(list((out / f"rec{i}").glob("*.trace.npy")))
     assert not (out / ".partial").exists() or not any((out / ".partial").iterdir())
     r = traceforge("process", str(d), "--out", str(out), "--overwrite")
     assert r.returncode == 0 and (out / "rec0" / "manifest.json").stat().st_mtime_ns != mtime

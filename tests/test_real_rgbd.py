@@ -56,8 +56,8 @@ def test_redkitchen_chunks_are_metric_3d_with_accurate_poses(shared_data, tmp_pa
     frame_ts = tum_frame_timestamps(folder)
     raw_depth = {f.index: f.depth for f in open_source(folder).frames()}  # as the depth camera saw it
     E, K_d = np.array(COLOR_FROM_DEPTH), np.array(DEPTH_K)
-    lines, consistent = [], []
-    for c in m["chunks"]:
+    lines, consistent, bad = [], [], []
+    for c in m["triplets"]:  # every triplet, against the ground truth from its own reference frame
         meta = json.loads((out / "redkitchen" / f"{c['key']}.json").read_text())
         assert meta["mode"] == "3d" and meta["scale"] == "metric", meta["reason"]
         raw = np.load(out / "redkitchen" / f"{c['key']}.raw.npz")
@@ -73,7 +73,7 @@ def test_redkitchen_chunks_are_metric_3d_with_accurate_poses(shared_data, tmp_pa
         # each probed frame and the reference under the ground truth, under the best rigid fit (ICP
         # started at the ground truth), and under our poses.
         res = []
-        for k in range(8, len(frames), 8):
+        for k in list(range(8, len(frames), 8)) or [len(frames) - 1]:  # a short last triplet: its end
             d0, dt = raw_depth[int(frames[0])], raw_depth[int(frames[k])]
             _, at_gt, fit = icp_step(d0, dt, K_d, init=gt_depth_cam[k])
             ours = np.linalg.inv(E) @ est[k] @ E if ok[k] else None
@@ -83,12 +83,24 @@ def test_redkitchen_chunks_are_metric_3d_with_accurate_poses(shared_data, tmp_pa
         lines.append(f"{c['key']}: rot {np.median(rot[ok]):.3f} deg, trans {100 * np.median(tr[ok]):.2f} cm; "
                      f"depth residual: ground truth {1000 * r_gt:.1f} mm, best fit {1000 * r_fit:.1f} mm, "
                      f"ours {1000 * r_ours:.1f} mm")
-        if consistent[-1]:  # the bound
-            assert np.median(rot[ok]) <= 1.0 and np.median(tr[ok]) <= 0.03, lines[-1]
+        med_rot, med_tr = np.median(rot[ok]), np.median(tr[ok])
+        depth_ok = r_ours <= 1.05 * r_gt  # our poses fit the recording's depth at least as well as it does
+        if meta["ref_frame"] == meta["chunk_frames"][0]:  # chunk-start triplets: the chunk-level bounds
+            if consistent[-1]:  # the bound
+                good = med_rot <= 1.0 and med_tr <= 0.03
+            else:
+                # A ground truth that its own depth contradicts (frames 96-143: a 1.4 deg jump at frame
+                # 122 that neither depth nor colour shows; see scripts/audit_tum_groundtruth.py) cannot
+                # arbitrate to 1 degree. Our poses must then fit the depth at least as well as it does.
+                good = depth_ok and med_rot <= 2.0 and med_tr <= 0.04
         else:
-            # A ground truth that its own depth contradicts (frames 96-143: a 1.4 deg jump at frame
-            # 122 that neither depth nor colour shows; see scripts/audit_tum_groundtruth.py) cannot
-            # arbitrate to 1 degree. Our poses must then fit the depth at least as well as it does.
-            assert r_ours <= 1.05 * r_gt and np.median(rot[ok]) <= 2.0 and np.median(tr[ok]) <= 0.04, lines[-1]
+            # Later query frames inside 96-143 see the same defective ground truth from nearer to (or
+            # past) the jump, and the probe that tells a consistent ground truth looks at fewer frames;
+            # measured up to 2.2 deg / 5.3 cm there while our depth residual stays at or below the ground
+            # truth's. So: the ground-truth bound, or the depth arbitrates within 2.5 deg / 6 cm.
+            good = (consistent[-1] and med_rot <= 1.0 and med_tr <= 0.03) or (
+                depth_ok and med_rot <= 2.5 and med_tr <= 0.06)
+        bad += [] if good else [lines[-1]]
     print("\n".join(lines))
+    assert not bad, bad
     assert sum(consistent) >= 2, lines

@@ -36,7 +36,10 @@ def test_video_is_cut_at_motion_events_with_three_frames_per_chunk(scene, tmp_pa
     assert "events" in m["timings_s"]
     folder = out / "clip"
     for c in m["chunks"]:
-        key = c["key"]
+        key = c["triplets"][0]  # the chunk's extras are fields of its first triplet
+        for other in c["triplets"]:  # every triplet of the chunk shares its keyframes (and instructions)
+            om = json.loads((folder / f"{other}.json").read_text())
+            assert om["chunk_frames"] == c["frames"] and om["keyframes"]["start"] == c["frames"][0]
         meta = json.loads((folder / f"{key}.json").read_text())
         s, e = meta["frames"]
         assert meta["chunk_origin"] == "events"
@@ -90,7 +93,7 @@ def test_sidecar_segments_win_over_events(scene, tmp_path):
     (tmp_path / "seg.json").write_text(json.dumps({"segments": [{"frames": [5, 35], "instruction": "look around"}]}))
     m = process_input(tmp_path / "seg.mp4", tmp_path / "out", "seg", Config())
     assert m["chunking"] == {"method": "sidecar"} and [c["frames"] for c in m["chunks"]] == [[5, 35]]
-    meta = json.loads((tmp_path / "out" / "seg" / "seg-0000.json").read_text())
+    meta = json.loads((tmp_path / "out" / "seg" / "seg-0000-000005.json").read_text())
     assert meta["instructions"] == [{"style": "human", "text": "look around"}]
 
 

@@ -45,8 +45,10 @@ def test_instructions_from_the_model_and_the_sidecar(video, tmp_path, monkeypatc
     assert server.problems == [] and len(server.requests) == 2
     assert m["status"] == "done" and m["n_chunks"] == 2
     for c, human in zip(m["chunks"], ["push the box to the right", "push it back"]):
-        key = c["key"]
+        key = c["triplets"][0]  # the chunk's extras are fields of its first triplet
         meta = json.loads((out / "clip" / f"{key}.json").read_text())
+        for other in c["triplets"][1:]:  # one model call per chunk (2 requests): every triplet shares it
+            assert json.loads((out / "clip" / f"{other}.json").read_text())["instructions"] == meta["instructions"]
         assert meta["instructions"] == [
             {"style": "imperative", "text": GOOD["imperative"]}, {"style": "stepwise", "text": GOOD["stepwise"]},
             {"style": "natural", "text": GOOD["natural"]}, {"style": "human", "text": human}]
@@ -55,7 +57,7 @@ def test_instructions_from_the_model_and_the_sidecar(video, tmp_path, monkeypatc
             assert cv2.imread(str(out / "clip" / f"{key}.{name}.jpg")) is not None
     # what the model saw is the chunk's start, middle and end frames
     sent = [im.astype(float) for im in server.images(0)]
-    disk = [cv2.cvtColor(cv2.imread(str(out / "clip" / f"clip-0000.{n}.jpg")), cv2.COLOR_BGR2RGB).astype(float)
+    disk = [cv2.cvtColor(cv2.imread(str(out / "clip" / f"{m['chunks'][0]['triplets'][0]}.{n}.jpg")), cv2.COLOR_BGR2RGB).astype(float)
             for n in ("start", "mid", "end")]
     for i, im in enumerate(sent):  # each sent frame is nearest to its own (both are JPEGs of it)
         err = [abs(im - d).mean() for d in disk]
@@ -73,7 +75,7 @@ def test_a_failing_model_never_fails_the_video(video, tmp_path):
         cfg.instructions.backoff_s = 0.01
         m = process_input(video, out, "clip", cfg)  # event chunks, no human instruction
     assert m["status"] == "done" and m["n_chunks"] == 2
-    for c in m["chunks"]:
+    for c in m["triplets"]:
         meta = json.loads((out / "clip" / f"{c['key']}.json").read_text())
         assert meta["instructions"] == [] and meta["instructions_model"] == server.model
         assert "HTTP 503" in meta["instructions_error"] and meta["mode"] == "2d"
