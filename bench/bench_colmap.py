@@ -86,7 +86,7 @@ def ours(video: Path, gt, out: Path):
     t0 = time.perf_counter()
     m = process_input(video, out, "bench", cfg)
     dt = time.perf_counter() - t0
-    key = m["chunks"][0]["key"]
+    key = m["chunks"][0]["triplets"][0]  # the chunk-start triplet: poses over the whole clip
     meta = json.loads((out / "bench" / f"{key}.json").read_text())
     raw = np.load(out / "bench" / f"{key}.raw.npz")
     err = centre_error(raw["cam_from_ref"], gt[: len(raw["cam_from_ref"])]) if meta["mode"] == "3d" else None

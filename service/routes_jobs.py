@@ -44,8 +44,10 @@ def _job_response(job: Job, status: int = 200, **headers: str) -> JSONResponse:
 
 
 def _video_id(name: str) -> str:
-    """The storage contract's ``sanitize_id`` rule (kept here so the API never imports the pipeline)."""
-    return (re.sub(r"[^A-Za-z0-9_-]", "_", Path(name).stem) or "_")[:64]
+    """The storage contract's one video-id rule (:func:`traceforge.schema.sanitize_id`, a light module)."""
+    from traceforge.schema import sanitize_id
+
+    return sanitize_id(Path(name).stem)
 
 
 @router.post("/jobs", status_code=202, response_model=JobOut, openapi_extra=_UPLOAD_BODY,

@@ -10,3 +10,23 @@ def test_core_import_pulls_no_heavy_modules():
             "print(' '.join(m for m in ('torch', 'pycolmap', 'open3d', 'fastapi') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "", f"import traceforge pulled in: {out}"
+
+
+def test_schema_module_is_light():
+    """The contract's models load without numpy or cv2, so the API may validate with them."""
+    code = ("import sys, traceforge.schema, workers.layout; "
+            "print(' '.join(m for m in ('numpy', 'cv2', 'torch') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "", f"traceforge.schema pulled in: {out}"
+
+
+def test_one_video_id_rule():
+    from pathlib import Path
+
+    from traceforge.schema import MAX_ID_LEN, sanitize_id
+    from traceforge.store import assign_ids
+
+    long = "a b" * 40
+    assert sanitize_id(long) == ("a_b" * 40)[:MAX_ID_LEN] and len(sanitize_id(long)) == 64
+    ids = assign_ids([Path(f"/x/{long}.mp4"), Path(f"/y/{long}.mp4")])
+    assert list(ids.values())[0] == sanitize_id(long) and all(len(v) <= 64 for v in ids.values())

@@ -19,7 +19,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from .schema import CONTRACT_VERSION, MANIFEST, ChunkEntry, Manifest, TripletEntry, TripletMeta, read_manifest, \
+from .schema import CONTRACT_VERSION, MANIFEST, MAX_ID_LEN, ChunkEntry, Manifest, TripletEntry, TripletMeta, read_manifest, \
     sanitize_id, triplet_key
 from .types import TripletResult
 
@@ -35,7 +35,8 @@ def assign_ids(paths: list[Path]) -> dict[Path, str]:
         base = sanitize_id(p.stem if p.is_file() or p.suffix else p.name)
         n = seen.get(base, 0) + 1
         seen[base] = n
-        out[p] = base if n == 1 else f"{base}_{n}"
+        suffix = "" if n == 1 else f"_{n}"
+        out[p] = base[: MAX_ID_LEN - len(suffix)] + suffix  # still within the one id rule's length
     return out
 
 

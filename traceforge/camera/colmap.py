@@ -241,12 +241,18 @@ def classify_grid(tracks: Tracks, poses: np.ndarray, good: np.ndarray, K: np.nda
         return out
 
     def consistent(last: np.ndarray):
-        m = vis & (tt <= last[None])
-        Xc = triangulate(Rt, xn, m)
-        err, z = reproj_errors(Rt, K, np.nan_to_num(Xc), uv)
+        # only the candidate moving points' columns (the other query grids' columns never are)
+        Xc, ok, a = np.full((N, 3), np.nan), np.zeros(N, bool), np.zeros(N)
+        j = np.flatnonzero(mov)
+        if not len(j):
+            return Xc, ok, a
+        m = vis[:, j] & (tt <= last[None, j])
+        Xc[j] = triangulate(Rt, xn[:, j], m)
+        err, z = reproj_errors(Rt, K, np.nan_to_num(Xc[j]), uv[:, j])
         bad = np.where(m, ~(err < c.moving_prefix_px) | ~(z > 0), False).any(0)
-        a = max_angle_deg(centres, np.nan_to_num(Xc), m)
-        return Xc, ~bad & np.isfinite(Xc[:, 0]), a
+        a[j] = max_angle_deg(centres, np.nan_to_num(Xc[j]), m)
+        ok[j] = ~bad & np.isfinite(Xc[j, 0])
+        return Xc, ok, a
 
     last_vis = np.where(vis.any(0), T - 1 - np.argmax(vis[::-1], axis=0), 0)
     # Moving: longest consistent prefix (binary search per point, vectorised).
