@@ -66,8 +66,9 @@ def main(argv: list[str] | None = None) -> int:
             return 1
         chunk = next((c for c in manifest["chunks"] if c["mode"] == "3d"), manifest["chunks"][0])
         folder = tmp / "out" / "tabletop"
-        overlay = _last_frames(folder / f"{chunk['key']}.preview.mp4", 0.85)
-        trace3d = cv2.cvtColor(cv2.imread(str(folder / f"{chunk['key']}.trace3d.png")), cv2.COLOR_BGR2RGB)
+        key = chunk["triplets"][0]  # a chunk's previews are fields of its first triplet
+        overlay = _last_frames(folder / f"{key}.preview.mp4", 0.85)
+        trace3d = cv2.cvtColor(cv2.imread(str(folder / f"{key}.trace3d.png")), cv2.COLOR_BGR2RGB)
 
     h = overlay.shape[0]
     trace3d = cv2.resize(trace3d, (round(trace3d.shape[1] * h / trace3d.shape[0]), h), interpolation=cv2.INTER_AREA)
@@ -81,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
         pic = cv2.resize(pic, (pic.shape[1] * 3 // 4, pic.shape[0] * 3 // 4), interpolation=cv2.INTER_AREA)
         ok, png = cv2.imencode(".png", cv2.cvtColor(pic, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 9])
     args.out.write_bytes(png.tobytes())
-    print(f"wrote {args.out} ({pic.shape[1]}x{pic.shape[0]}, {png.nbytes // 1024} KB) from chunk {chunk['key']} "
+    print(f"wrote {args.out} ({pic.shape[1]}x{pic.shape[0]}, {png.nbytes // 1024} KB) from triplet {key} "
           f"({chunk['mode']})")
     return 0
 

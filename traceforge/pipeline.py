@@ -22,11 +22,11 @@ from typing import Any
 import numpy as np
 
 from . import geometry as geo
+from .assemble import make_triplet
 from .camera import pick_camera
 from .chunking import fixed_windows, from_segments, iter_clips
 from .chunking.events import event_chunks
 from .chunking.keyframes import jpeg_bytes, representative_frames
-from .assemble import make_triplet
 from .config import VERSION, Config, ConfigError, to_dict
 from .instructions import write_instructions
 from .io import open_source
