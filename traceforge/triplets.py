@@ -42,13 +42,12 @@ def slice_tracks(tracks: Tracks, q: int, n: int, t0: int) -> Tracks:
     """Query q's tracks: frames ``t0..`` and columns ``q*n .. (q+1)*n`` of every (T, N, ...) array."""
     T, N = tracks.vis.shape
     cols = slice(q * n, (q + 1) * n)
-    out = {}
+    cut = {}
     for f in dataclasses.fields(tracks):
         v = getattr(tracks, f.name)
         if isinstance(v, np.ndarray) and v.shape[:2] == (T, N):
-            v = v[t0:, cols]
-        out[f.name] = v
-    return Tracks(**out)
+            cut[f.name] = v[t0:, cols]
+    return dataclasses.replace(tracks, **cut)  # keeps the class and every other field
 
 
 def rebase_cameras(cams: Cameras, t0: int) -> np.ndarray:
