@@ -39,6 +39,9 @@ class ChunkConfig:
     query_min_frames: int = 8
     """A query frame ``f`` after the chunk's start makes a triplet only while ``end - f`` is at least this
     many frames (the chunk's first frame always makes one)."""
+    context_frames: int = 16
+    """Frames after a chunk's end decoded with it and given to depth/pose backends that look beyond the
+    chunk (colmap: more parallax for a chunk in which the camera moves little); 0: the chunk alone."""
 
 
 @dataclass

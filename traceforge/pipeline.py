@@ -154,7 +154,7 @@ def process_input(
             clips: Iterable[Clip] = ()  # nothing moved: no second pass
         else:
             frames = _timed(prefetch(source.frames()), timer, decoded, should_cancel)
-            clips = iter_clips(frames, chunks, info.fps, cfg.chunk.min_frames)
+            clips = iter_clips(frames, chunks, info.fps, cfg.chunk.min_frames, cfg.chunk.context_frames)
             streams += [clips, frames]
         for clip in clips:
             if should_cancel and should_cancel():

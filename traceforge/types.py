@@ -87,6 +87,8 @@ class Clip:
     cache: dict = field(default_factory=dict, repr=False)  # derived per-frame data shared by stages
     queries: tuple[int, ...] = (0,)  # the query frames, indices into the clip (0 = the chunk's start);
     # a backend with dense depth only where asked computes it at these frames
+    after: np.ndarray | None = None  # (C, H, W, 3) context frames that follow the chunk (may be empty),
+    # for backends that estimate the chunk's cameras with frames beyond it
 
     @property
     def size(self) -> tuple[int, int]:

@@ -154,3 +154,43 @@ def test_auto_picks_colmap_for_rgb():
     info = SourceInfo(path=Path("x.mp4"), kind="video", fps=30, width=320, height=240)
     cam, why = pick_camera(Config(), info)
     assert cam is not None and cam.name == "colmap", why
+
+
+def test_context_frames_make_a_slow_chunk_3d(scene, tmp_path):
+    """8-frame chunks of the orbit (4.0-4.2 cm of camera travel at about 1 m): with the 16 frames after
+    each chunk in its reconstruction, every chunk is 3D within the pipeline's bounds (rotation median
+    <= 0.5 deg, static points' median 3D error <= 2 % of depth after one scale); alone, the slow ones
+    are 2D for lack of parallax."""
+    from traceforge.pipeline import process_input
+    from traceforge.synthetic.writers import write_video
+
+    from scenetools import trace_errors, triplet_files
+
+    seq = scene(width=320, height=240, n_frames=96, camera="orbit", object_motion=[(6, 20)], seed=3)
+    centres = geo.camera_centres(seq.cam_from_world)
+    write_video(tmp_path / "o.mp4", seq.rgb, seq.fps)
+    K = seq.K
+    (tmp_path / "o.json").write_text(json.dumps({"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2]}))
+    modes = {}
+    for context in (16, 0):
+        cfg = Config()
+        cfg.pose, cfg.chunk.method, cfg.chunk.window, cfg.chunk.query_stride = "colmap", "fixed", 8, 0
+        cfg.chunk.context_frames = context
+        process_input(tmp_path / "o.mp4", tmp_path / f"out{context}", "o", cfg)
+        modes[context] = {}
+        for key in triplet_files(tmp_path / f"out{context}", "o"):
+            e = trace_errors(seq, tmp_path / f"out{context}" / "o", key)
+            a, b = e["meta"]["frames"]
+            assert np.linalg.norm(centres[b - 1] - centres[a]) >= 0.04
+            modes[context][a] = e["meta"]["mode"]
+            if context and a + 8 + 16 <= 96:  # chunks with their full context
+                assert e["meta"]["mode"] == "3d", (key, e["meta"]["reason"])
+                rot, _ = geo.pose_errors(e["cam_from_ref"], e["gt_cam"])
+                raw, gt, v = e["raw"], e["gt"], e["valid"]
+                xyz = geo.lift(raw["uvz_ref"][..., :2].astype(np.float64), raw["uvz_ref"][..., 2],
+                               np.array(e["meta"]["K"]))
+                s = float(np.median(gt["xyz_ref"][..., 2][v] / xyz[..., 2][v]))
+                static = v & ~gt["moving"][None]
+                rel = np.linalg.norm(s * xyz - gt["xyz_ref"], axis=-1)[static] / gt["xyz_ref"][..., 2][static]
+                assert np.median(rot) <= 0.5 and np.median(rel) <= 0.02, (key, np.median(rot), np.median(rel))
+    assert sum(m == "2d" for m in modes[0].values()) >= 3, modes[0]  # without context: the slow ones are 2D

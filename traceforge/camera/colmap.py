@@ -73,11 +73,15 @@ class ColmapBackend:
         sub = np.arange(0, T, stride)
         if sub[-1] != T - 1:
             sub = np.append(sub, T - 1)
-        sfm, ft = reconstruct([gray[i] for i in sub], W, H, K, c)
+        # Context frames after the chunk (Clip.after) join the reconstruction, still referenced on the
+        # chunk's first frame: a chunk in which the camera moves little gains their parallax.
+        ctx = [] if clip.after is None else [cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in clip.after[stride - 1::stride]]
+        sfm, ft = reconstruct([gray[i] for i in sub] + ctx, W, H, K, c)
         q = dict(sfm.quality)
         q["sfm_frame_stride"] = int(stride)
+        q["sfm_context_frames"] = len(ctx)
         poses = np.full((T, 4, 4), np.nan)
-        poses[sub] = sfm.cam_from_world
+        poses[sub] = sfm.cam_from_world[: len(sub)]
         Kest = sfm.K
         good = np.all(np.isfinite(poses.reshape(T, -1)), axis=1)
         q["registered_frac_sfm"] = float(good[sub].mean())

@@ -12,7 +12,7 @@ from ..types import Chunk, Clip, Frame
 log = logging.getLogger(__name__)
 
 
-def _clip(chunk: Chunk, frames: list[Frame], fps: float) -> Clip:
+def _clip(chunk: Chunk, frames: list[Frame], fps: float, after: list[Frame] | None = None) -> Clip:
     depth = None
     if frames[0].depth is not None:
         h, w = frames[0].rgb.shape[:2]
@@ -23,15 +23,23 @@ def _clip(chunk: Chunk, frames: list[Frame], fps: float) -> Clip:
         depth=depth,
         indices=np.array([f.index for f in frames]),
         fps=fps,
+        after=np.stack([f.rgb for f in after]) if after else None,
     )
 
 
-def iter_clips(frames: Iterable[Frame], chunks: Iterable[Chunk], fps: float, min_frames: int = 2) -> Iterator[Clip]:
-    """Yield a :class:`Clip` per chunk as soon as its last frame has been decoded.
+def _after(buf: dict[int, Frame], a: int, b: int) -> list[Frame]:
+    """The decoded context frames a..b-1 (a frame the decoder skipped is absent)."""
+    return [buf[i] for i in range(a, b) if i in buf]
+
+
+def iter_clips(frames: Iterable[Frame], chunks: Iterable[Chunk], fps: float, min_frames: int = 2,
+               context: int = 0) -> Iterator[Clip]:
+    """Yield a :class:`Clip` per chunk as soon as its last frame (and its ``context`` following frames,
+    ``Clip.after``) has been decoded.
 
     ``chunks`` must be sorted by start (it may be endless, e.g. fixed windows). Chunks that run past
     the end of the stream are truncated; those left shorter than ``min_frames`` are dropped, as are
-    truncated ones contained in a chunk already emitted.
+    truncated ones contained in a chunk already emitted. Near the end, ``after`` has what is left.
     """
     it = iter(chunks)
     pending: list[Chunk] = []
@@ -46,20 +54,20 @@ def iter_clips(frames: Iterable[Frame], chunks: Iterable[Chunk], fps: float, min
             nxt = next(it, None)
         if pending and f.index >= min(c.start for c in pending):
             buf[f.index] = f
-        done = [c for c in pending if f.index >= c.end - 1]
+        done = [c for c in pending if f.index >= c.end - 1 + context]
         for c in done:
             pending.remove(c)
             last_end = max(last_end, c.end)
-            yield _clip(c, [buf[i] for i in range(c.start, c.end)], fps)
+            yield _clip(c, [buf[i] for i in range(c.start, c.end)], fps, _after(buf, c.end, c.end + context))
         keep_from = min([c.start for c in pending] + ([nxt.start] if nxt is not None else [n]))
         for i in [i for i in buf if i < keep_from]:
             del buf[i]
     for c in pending:
         end = min(c.end, n)
-        if end - c.start < min_frames or end <= last_end:
+        if end < c.end and (end - c.start < min_frames or end <= last_end):
             log.info("chunk [%d, %d) has %d frames left at the end of the video: not written",
                      c.start, c.end, max(0, end - c.start))
             continue
         c.end = end
-        last_end = end
-        yield _clip(c, [buf[i] for i in range(c.start, end)], fps)
+        last_end = max(last_end, end)
+        yield _clip(c, [buf[i] for i in range(c.start, end)], fps, _after(buf, end, min(n, end + context)))
