@@ -18,10 +18,8 @@ MANIFEST = "manifest.json"
 MAX_ID_LEN = 64
 # Every triplet has these files (depth.png only where there is depth).
 TRIPLET_FILES = ("rgb.jpg", "trace.npy", "valid.npy", "raw.npz", "json")
-TRIPLET_OPTIONAL = ("depth.png",)
-# Chunk-level extras are fields of the chunk's first triplet (so a WebDataset reader groups them
-# with it and they never form a sample of their own).
-CHUNK_EXTRAS = ("start.jpg", "mid.jpg", "end.jpg", "preview.mp4", "preview.gif", "trace3d.png")
+# Chunk-level extras (start.jpg, mid.jpg, end.jpg, previews) are fields of the chunk's first triplet,
+# so a WebDataset reader groups them with it and they never form a sample of their own.
 
 
 def sanitize_id(stem: str) -> str:
