@@ -30,3 +30,10 @@ def test_one_video_id_rule():
     assert sanitize_id(long) == ("a_b" * 40)[:MAX_ID_LEN] and len(sanitize_id(long)) == 64
     ids = assign_ids([Path(f"/x/{long}.mp4"), Path(f"/y/{long}.mp4")])
     assert list(ids.values())[0] == sanitize_id(long) and all(len(v) <= 64 for v in ids.values())
+
+
+def test_job_options_models_are_light():
+    code = ("import sys, traceforge.schema_options, service.options; "
+            "print(' '.join(m for m in ('numpy', 'cv2', 'torch') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "", f"the job options pulled in: {out}"

@@ -1,7 +1,8 @@
 """The storage contract in code: names, keys and typed models of what is written (version 2).
 
 Light on purpose: it imports neither numpy nor cv2, so the API process validates with the same models
-the pipeline writes through. See README.md's "Storage contract" section.
+the pipeline writes through. See README.md's "Storage contract" section. The job options a service
+upload accepts are in :mod:`traceforge.schema_options` (equally light).
 """
 
 from __future__ import annotations
