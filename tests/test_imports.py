@@ -28,3 +28,30 @@ def test_the_job_model_does_not_import_its_stores():
     code = "import sys, workers.jobs; print(' '.join(m for m in sys.modules if m.startswith('workers.')))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "workers.jobs", out
+
+
+def test_schema_module_is_light():
+    """The contract's models load without numpy or cv2, so the API may validate with them."""
+    code = ("import sys, traceforge.schema, workers.layout; "
+            "print(' '.join(m for m in ('numpy', 'cv2', 'torch') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "", f"traceforge.schema pulled in: {out}"
+
+
+def test_one_video_id_rule():
+    from pathlib import Path
+
+    from traceforge.schema import MAX_ID_LEN, sanitize_id
+    from traceforge.store import assign_ids
+
+    long = "a b" * 40
+    assert sanitize_id(long) == ("a_b" * 40)[:MAX_ID_LEN] and len(sanitize_id(long)) == 64
+    ids = assign_ids([Path(f"/x/{long}.mp4"), Path(f"/y/{long}.mp4")])
+    assert list(ids.values())[0] == sanitize_id(long) and all(len(v) <= 64 for v in ids.values())
+
+
+def test_job_options_models_are_light():
+    code = ("import sys, traceforge.schema_options, service.options; "
+            "print(' '.join(m for m in ('numpy', 'cv2', 'torch') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "", f"the job options pulled in: {out}"

@@ -39,6 +39,10 @@ def cmd_process(args: argparse.Namespace) -> int:
         cfg.tracker = args.tracker
     if args.chunking:
         cfg.chunk.method = args.chunking
+    if args.query_stride is not None:
+        if args.query_stride < 0:
+            raise SystemExit("--query-stride must be 0 (one triplet per chunk) or a positive number of frames")
+        cfg.chunk.query_stride = args.query_stride
     if args.color_topic:
         cfg.color_topic = args.color_topic
     if args.depth_topic:
@@ -47,7 +51,7 @@ def cmd_process(args: argparse.Namespace) -> int:
         cfg.output.previews = True
     preflight(cfg)  # a set-up error is one line before any progress display (main() prints it)
     console, prog = _progress_ui()
-    state = {"chunks": 0, "3d": 0}
+    state = {"chunks": 0, "triplets": 0, "3d": 0}
     with prog:
         videos = prog.add_task("videos", total=None, info="")
         chunks = prog.add_task("chunks", total=None, info="")
@@ -57,9 +61,11 @@ def cmd_process(args: argparse.Namespace) -> int:
                 prog.update(videos, total=ev["todo"], info=f"{ev['skipped']} already done")
             elif ev["event"] == "chunk":
                 state["chunks"] += 1
-                state["3d"] += ev["mode"] == "3d"
+                state["triplets"] += ev["triplets"]
+                state["3d"] += ev["n_3d"]
                 prog.update(chunks, completed=state["chunks"],
-                            info=f"{ev['video_id']} {ev['frames'][0]}-{ev['frames'][1]} ({state['3d']} 3D)")
+                            info=f"{ev['video_id']} {ev['frames'][0]}-{ev['frames'][1]} "
+                                 f"({state['triplets']} triplets, {state['3d']} 3D)")
             elif ev["event"] == "input":
                 r = ev["result"]
                 prog.advance(videos)
@@ -67,14 +73,14 @@ def cmd_process(args: argparse.Namespace) -> int:
 
         results = run_batch(args.paths, args.out, cfg, jobs=args.jobs, overwrite=args.overwrite, on_event=on_event)
     table = Table(title=f"traceforge process -> {args.out}")
-    for col in ("input", "status", "chunks", "3D", "2D", "reason"):
+    for col in ("input", "status", "chunks", "triplets", "3D", "2D", "reason"):
         table.add_column(col, overflow="fold")
     for r in results:
         style = {"done": "green", "skipped": "cyan", "failed": "red"}[r.status]
         reason = (r.reason or "").replace(r.path + ": ", "")
         # Reasons are plain text: '[learned]' in an install hint must not be taken for rich markup.
-        table.add_row(escape(Path(r.path).name), f"[{style}]{r.status}[/{style}]", str(r.n_chunks), str(r.n_3d),
-                      str(r.n_2d), escape(reason))
+        table.add_row(escape(Path(r.path).name), f"[{style}]{r.status}[/{style}]", str(r.n_chunks), str(r.n_triplets),
+                      str(r.n_3d), str(r.n_2d), escape(reason))
     from rich.console import Console
 
     out = Console(width=None if sys.stdout.isatty() else 160)
@@ -130,6 +136,8 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--tracker", help="tracker: auto, flowlk, lk, cotracker3 (see `traceforge backends`)")
     pr.add_argument("--chunking", choices=["events", "fixed"],
                     help="chunks without sidecar segments: motion events (default) or fixed windows of chunk.window frames")
+    pr.add_argument("--query-stride", type=int, metavar="N",
+                    help="a triplet every N frames of each chunk (default 5); 0 = one triplet per chunk")
     pr.add_argument("--jobs", type=int, default=1, help="inputs processed in parallel (processes)")
     pr.add_argument("--overwrite", action="store_true", help="redo inputs that are already complete")
     pr.add_argument("--color-topic", help="MCAP colour topic (default: detected)")

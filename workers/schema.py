@@ -64,6 +64,9 @@ jobs = Table(
     Column("chunks_2d", Integer, nullable=False, server_default="0"),
     Column("result_attempt", Integer),
     Column("claims", Integer, nullable=False, server_default="0"),  # version 2
+    Column("triplets", Integer, nullable=False, server_default="0"),  # version 3
+    Column("triplets_3d", Integer, nullable=False, server_default="0"),
+    Column("triplets_2d", Integer, nullable=False, server_default="0"),
     UniqueConstraint("owner", "idem_key", name="jobs_idem"),
     sqlite_autoincrement=True,
 )
@@ -104,8 +107,15 @@ def _v2_claims(c: Connection) -> None:
                    "WHERE e.job_id = jobs.id AND e.kind = 'claimed')"))
 
 
+def _v3_triplets(c: Connection) -> None:
+    """``jobs.triplets``, ``triplets_3d``, ``triplets_2d``: a chunk has one triplet per query frame
+    (storage contract v2); jobs that ended before count 0 until they run again."""
+    for col in ("triplets", "triplets_3d", "triplets_2d"):
+        c.execute(text(f"ALTER TABLE jobs ADD COLUMN {col} INTEGER NOT NULL DEFAULT 0"))
+
+
 # MIGRATIONS[i] takes a database from version i + 1 to i + 2.
-MIGRATIONS: list[Callable[[Connection], None]] = [_v2_claims]
+MIGRATIONS: list[Callable[[Connection], None]] = [_v2_claims, _v3_triplets]
 VERSION = len(MIGRATIONS) + 1
 
 

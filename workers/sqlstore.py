@@ -96,7 +96,8 @@ class SqlJobStore(SqlBase, JobStore):
                 raise StateError(row["status"], f"job is {row['status']}; only failed or canceled jobs can be retried")
             conn.execute(update(jobs).where(c_.id == job_id).values(
                 status=QUEUED, attempts=0, not_before=self.now, progress=0, stage="queued", error=None,
-                started_at=None, finished_at=None, chunks=0, chunks_3d=0, chunks_2d=0))
+                started_at=None, finished_at=None, chunks=0, chunks_3d=0, chunks_2d=0, triplets=0, triplets_3d=0,
+                triplets_2d=0))
             self._event(conn, job_id, 0, "retry", f"was {row['status']}")
             return self._job(conn, job_id)
 
@@ -203,8 +204,9 @@ class SqlJobStore(SqlBase, JobStore):
             conn.execute(update(jobs).where(c_.id == job_id).values(
                 status=SUCCEEDED, finished_at=self.now, progress=1, stage="done", error=None,
                 chunks=int(summary.get("chunks", 0)), chunks_3d=int(summary.get("chunks_3d", 0)),
-                chunks_2d=int(summary.get("chunks_2d", 0)), lease_token=None, lease_expires=None,
-                result_attempt=c_.attempts))
+                chunks_2d=int(summary.get("chunks_2d", 0)), triplets=int(summary.get("triplets", 0)),
+                triplets_3d=int(summary.get("triplets_3d", 0)), triplets_2d=int(summary.get("triplets_2d", 0)),
+                lease_token=None, lease_expires=None, result_attempt=c_.attempts))
             self._event(conn, job_id, row["attempts"], "succeeded", None)
             for name, value in summary.get("counters", {}).items():
                 self._add_counter(conn, name, value)

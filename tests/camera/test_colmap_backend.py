@@ -95,10 +95,14 @@ def test_three_frames(orbit):
 
 
 def test_pipeline_video_with_sidecar_K(orbit, tmp_path, capfd):
+    """RGB only, one 48-frame chunk at query stride 5: nine triplets, each 3D in its own reference
+    frame, all in ONE relative scale (one factor maps every triplet's depths to metres)."""
+    import cv2
+
     from traceforge.pipeline import process_input
     from traceforge.synthetic.writers import write_video
 
-    from scenetools import chunk_files, trace_errors
+    from scenetools import trace_errors, triplet_files
 
     write_video(tmp_path / "clip.mp4", orbit.rgb, orbit.fps)
     K = orbit.K
@@ -107,16 +111,38 @@ def test_pipeline_video_with_sidecar_K(orbit, tmp_path, capfd):
     cfg.pose = "colmap"
     cfg.chunk.method = "fixed"
     cfg.chunk.window = 48
+    folder = tmp_path / "out" / "clip"
     m = process_input(tmp_path / "clip.mp4", tmp_path / "out", "clip", cfg)
-    (key,) = chunk_files(tmp_path / "out", "clip")
-    e = trace_errors(orbit, tmp_path / "out" / "clip", key)
-    assert m["n_3d"] == 1, e["meta"]["reason"]
-    assert e["meta"]["scale"] == "relative" and e["meta"]["pose"]["source"] == "colmap-sfm"
-    rot, _ = geo.pose_errors(e["cam_from_ref"], e["gt_cam"])
-    assert np.median(rot) <= 0.5
     # COLMAP's own INFO lines would land in the middle of the progress display.
     err = capfd.readouterr().err
     assert "bundle_adjustment.cc" not in err and "Global bundle adjustment" not in err, err[:500]
+    refs = list(range(0, 41, 5))  # 45 leaves 3 frames (< query_min_frames 8)
+    assert triplet_files(tmp_path / "out", "clip") == [f"clip-0000-{f:06d}" for f in refs]
+    assert m["n_3d"] == 9, [t["reason"] for t in m["triplets"]]
+    scales, per = [], []
+    for f in refs:
+        e = trace_errors(orbit, folder, f"clip-0000-{f:06d}")
+        meta = e["meta"]
+        assert meta["ref_frame"] == f and meta["scale"] == "relative" and meta["pose"]["source"] == "colmap-sfm"
+        rot, _ = geo.pose_errors(e["cam_from_ref"], e["gt_cam"])
+        assert np.median(rot) <= 0.5
+        raw, gt, v = e["raw"], e["gt"], e["valid"]
+        xyz = geo.lift(raw["uvz_ref"][..., :2].astype(np.float64), raw["uvz_ref"][..., 2], np.array(meta["K"]))
+        scales.append(float(np.median(gt["xyz_ref"][..., 2][v] / xyz[..., 2][v])))
+        per.append((xyz, gt, v))
+        # its depth.png is frame f's own plane-sweep depth: right up to the one scale
+        d = cv2.imread(str(folder / f"clip-0000-{f:06d}.depth.png"), cv2.IMREAD_UNCHANGED) / 1000.0
+        ok = d > 0
+        assert ok.mean() > 0.5
+        per[-1] += (np.median(np.abs(d[ok] * scales[0] - orbit.depth[f][ok]) / orbit.depth[f][ok]),)
+    s = float(np.median(scales))
+    print("per-triplet scale / chunk scale:", np.round(np.array(scales) / s, 4))
+    assert np.allclose(scales, s, rtol=0.02), scales  # one relative scale for the chunk
+    for f, (xyz, gt, v, depth_rel) in zip(refs, per):
+        rel = np.linalg.norm(s * xyz - gt["xyz_ref"], axis=-1) / gt["xyz_ref"][..., 2]
+        static = v & ~gt["moving"][None]
+        print(f"ref {f}: static rel. error {np.median(rel[static]):.4f}, depth.png rel. error {depth_rel:.4f}")
+        assert np.median(rel[static]) <= 0.02 and depth_rel <= 0.03, (f, np.median(rel[static]), depth_rel)
 
 
 def test_auto_picks_colmap_for_rgb():
@@ -148,3 +174,43 @@ def test_an_unexpected_crash_is_loud_and_marked(caplog, monkeypatch, scene):
     assert cams.quality["backend_error"] == "RuntimeError: injected fault"
     rec = [r for r in caplog.records if "colmap backend crashed on frames 0-12" in r.getMessage()]
     assert rec and rec[0].levelno == logging.WARNING and rec[0].exc_info is not None
+
+
+def test_context_frames_make_a_slow_chunk_3d(scene, tmp_path):
+    """8-frame chunks of the orbit (4.0-4.2 cm of camera travel at about 1 m): with the 16 frames after
+    each chunk in its reconstruction, every chunk is 3D within the pipeline's bounds (rotation median
+    <= 0.5 deg, static points' median 3D error <= 2 % of depth after one scale); alone, the slow ones
+    are 2D for lack of parallax."""
+    from traceforge.pipeline import process_input
+    from traceforge.synthetic.writers import write_video
+
+    from scenetools import trace_errors, triplet_files
+
+    seq = scene(width=320, height=240, n_frames=96, camera="orbit", object_motion=[(6, 20)], seed=3)
+    centres = geo.camera_centres(seq.cam_from_world)
+    write_video(tmp_path / "o.mp4", seq.rgb, seq.fps)
+    K = seq.K
+    (tmp_path / "o.json").write_text(json.dumps({"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2]}))
+    modes = {}
+    for context in (16, 0):
+        cfg = Config()
+        cfg.pose, cfg.chunk.method, cfg.chunk.window, cfg.chunk.query_stride = "colmap", "fixed", 8, 0
+        cfg.chunk.context_frames = context
+        process_input(tmp_path / "o.mp4", tmp_path / f"out{context}", "o", cfg)
+        modes[context] = {}
+        for key in triplet_files(tmp_path / f"out{context}", "o"):
+            e = trace_errors(seq, tmp_path / f"out{context}" / "o", key)
+            a, b = e["meta"]["frames"]
+            assert np.linalg.norm(centres[b - 1] - centres[a]) >= 0.04
+            modes[context][a] = e["meta"]["mode"]
+            if context and a + 8 + 16 <= 96:  # chunks with their full context
+                assert e["meta"]["mode"] == "3d", (key, e["meta"]["reason"])
+                rot, _ = geo.pose_errors(e["cam_from_ref"], e["gt_cam"])
+                raw, gt, v = e["raw"], e["gt"], e["valid"]
+                xyz = geo.lift(raw["uvz_ref"][..., :2].astype(np.float64), raw["uvz_ref"][..., 2],
+                               np.array(e["meta"]["K"]))
+                s = float(np.median(gt["xyz_ref"][..., 2][v] / xyz[..., 2][v]))
+                static = v & ~gt["moving"][None]
+                rel = np.linalg.norm(s * xyz - gt["xyz_ref"], axis=-1)[static] / gt["xyz_ref"][..., 2][static]
+                assert np.median(rot) <= 0.5 and np.median(rel) <= 0.02, (key, np.median(rot), np.median(rel))
+    assert sum(m == "2d" for m in modes[0].values()) >= 3, modes[0]  # without context: the slow ones are 2D
