@@ -62,13 +62,14 @@ def stillness(uvz_ref: np.ndarray, valid: np.ndarray, K: np.ndarray) -> np.ndarr
 
 
 def score_chunks(out_dir: Path, gt_world_from_cam: np.ndarray) -> list[ChunkScore]:
-    """Scores of every chunk written in ``out_dir`` (one video's folder); ``gt_world_from_cam`` is
-    indexed by source frame."""
+    """Scores of every chunk written in ``out_dir`` (one video's folder), each from its first triplet
+    (reference frame = the chunk's start); ``gt_world_from_cam`` is indexed by source frame."""
     manifest = json.loads((out_dir / "manifest.json").read_text())
     scores = []
     for c in manifest["chunks"]:
-        meta = json.loads((out_dir / f"{c['key']}.json").read_text())
-        raw = np.load(out_dir / f"{c['key']}.raw.npz")
+        key = c["triplets"][0]
+        meta = json.loads((out_dir / f"{key}.json").read_text())
+        raw = np.load(out_dir / f"{key}.raw.npz")
         frames = raw["frames"]
         cam_from_world = geo.invert(gt_world_from_cam[frames])
         gt = cam_from_world @ geo.invert(cam_from_world[0])
@@ -79,7 +80,7 @@ def score_chunks(out_dir: Path, gt_world_from_cam: np.ndarray) -> list[ChunkScor
         else:
             rot = tr = np.full(len(frames), np.nan)
             drift = np.zeros(0)
-        scores.append(ChunkScore(c["key"], tuple(meta["frames"]), meta["mode"], meta["reason"],
+        scores.append(ChunkScore(key, tuple(meta["frames"]), meta["mode"], meta["reason"],
                                  rot, tr, drift))
     return scores
 
