@@ -78,23 +78,10 @@ def test_tracker_stacked_query_frames(name, clip_and_seq):
 
 @pytest.mark.parametrize("name", [e.name for e in CAMERAS.entries()])
 def test_camera_backend_contract(name, clip_and_seq):
-    entry = CAMERAS.get(name)
-    _ready(entry)
-    clip, seq = clip_and_seq
-    info = SourceInfo(path=seq_path(), kind="tum", fps=seq.fps, width=320, height=240, n_frames=16, K=seq.K,
-                      has_depth=True)
-    cfg = Config()
-    if entry.cls.unsuitable(info, cfg):
-        pytest.skip(f"{name}: {entry.cls.unsuitable(info, cfg)}")
+    clip, seq, cfg = _camera_ready(name, clip_and_seq)
     q = geo.grid_points(320, 240, 20)
     tracks = TRACKERS.create("lk", cfg).track(clip, q)
-    try:
-        cams = CAMERAS.create(name, cfg).estimate(clip, tracks, seq.K)
-    except Exception as e:
-        if "WEIGHTS" in str(e) or "weights" in str(e):
-            pytest.skip(str(e))
-        raise
-    assert cams.ok, cams.reason
+    cams = _estimate_or_skip(name, cfg, clip, tracks, seq.K)
     assert cams.cam_from_ref.shape == (16, 4, 4) and np.allclose(cams.cam_from_ref[0], np.eye(4), atol=1e-6)
     assert cams.scale in ("metric", "relative") and cams.K.shape == (3, 3)
     assert cams.depth is not None or cams.point_depth is not None
@@ -111,25 +98,12 @@ def test_camera_backend_lifts_every_query_grid(name, clip_and_seq):
     from traceforge.assemble import lift_stage
     from traceforge.triplets import slice_cameras, slice_tracks, stacked_queries
 
-    entry = CAMERAS.get(name)
-    _ready(entry)
-    clip, seq = clip_and_seq
-    info = SourceInfo(path=seq_path(), kind="tum", fps=seq.fps, width=320, height=240, n_frames=16, K=seq.K,
-                      has_depth=True)
-    cfg = Config()
-    if entry.cls.unsuitable(info, cfg):
-        pytest.skip(f"{name}: {entry.cls.unsuitable(info, cfg)}")
+    clip, seq, cfg = _camera_ready(name, clip_and_seq)
     g = geo.grid_points(320, 240, 20)
     starts = [0, 5, 10]
     clip = dataclasses.replace(clip, queries=tuple(starts))
     tracks = TRACKERS.create("lk", cfg).track(clip, stacked_queries(g, starts))
-    try:
-        cams = CAMERAS.create(name, cfg).estimate(clip, tracks, seq.K)
-    except Exception as e:
-        if "WEIGHTS" in str(e) or "weights" in str(e):
-            pytest.skip(str(e))
-        raise
-    assert cams.ok, cams.reason
+    cams = _estimate_or_skip(name, cfg, clip, tracks, seq.K)
     if cams.point_depth is not None:
         assert cams.point_depth.shape == (16, 1200)
     lifted = []
@@ -150,6 +124,31 @@ def test_camera_backend_lifts_every_query_grid(name, clip_and_seq):
         rel = err / b[:, 2]
         assert len(a) > 1000 and (np.median(err) <= 0.01 if cams.scale == "metric" else np.median(rel) <= 0.02), \
             (t, np.median(err), np.median(rel))
+
+
+def _camera_ready(name, clip_and_seq):
+    """(clip, seq, cfg) for a camera backend that can run on the synthetic RGB-D clip, else skip."""
+    entry = CAMERAS.get(name)
+    _ready(entry)
+    clip, seq = clip_and_seq
+    info = SourceInfo(path=seq_path(), kind="tum", fps=seq.fps, width=320, height=240, n_frames=16, K=seq.K,
+                      has_depth=True)
+    cfg = Config()
+    if entry.cls.unsuitable(info, cfg):
+        pytest.skip(f"{name}: {entry.cls.unsuitable(info, cfg)}")
+    return clip, seq, cfg
+
+
+def _estimate_or_skip(name, cfg, clip, tracks, K):
+    """The backend's cameras (which must be ok); a learned backend without weights skips, naming them."""
+    try:
+        cams = CAMERAS.create(name, cfg).estimate(clip, tracks, K)
+    except Exception as e:
+        if "WEIGHTS" in str(e) or "weights" in str(e):
+            pytest.skip(str(e))
+        raise
+    assert cams.ok, cams.reason
+    return cams
 
 
 def seq_path():

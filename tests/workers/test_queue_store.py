@@ -212,19 +212,29 @@ def test_schema_init_is_idempotent(store_url):
     b.close()
 
 
-def test_a_database_from_before_triplets_gets_the_new_columns(tmp_path):
-    """A job table created before the triplet counts existed is extended, its rows kept (counts 0)."""
+def test_a_database_from_before_triplets_gets_the_new_columns(tmp_path, new_job):
+    """A version-2 database (before the triplet counts) is migrated to the current version, its rows
+    kept with counts 0; opening it again changes nothing."""
     import sqlite3
 
-    from workers.sqlite_store import DDL, SqliteJobStore
+    from workers import schema
+    from workers.stores import open_store
 
-    old = "\n".join(line for line in DDL.splitlines() if not line.strip().startswith("triplets"))
-    path = tmp_path / "old.db"
-    conn = sqlite3.connect(path)
-    conn.executescript(old)
+    store = open_store(tmp_path)
+    job = store.create_job(new_job())[0]
+    store.close()
+    conn = sqlite3.connect(tmp_path / "traceforge.db")
+    for col in ("triplets", "triplets_3d", "triplets_2d"):
+        conn.execute(f"ALTER TABLE jobs DROP COLUMN {col}")
+    conn.execute("UPDATE schema_version SET version = 2")
+    conn.commit()
     conn.close()
-    store = SqliteJobStore(path)
-    store.init_schema()
-    store.init_schema()  # twice: nothing to add the second time
-    cols = {r[1] for r in sqlite3.connect(path).execute("PRAGMA table_info(jobs)")}
-    assert {"triplets", "triplets_3d", "triplets_2d", "chunks"} <= cols
+    for _ in range(2):
+        store = open_store(tmp_path)
+        with store.engine.connect() as c:
+            assert schema.current_version(c) == schema.VERSION == 3
+        got = store.get_job(job.id)
+        assert got.status == "queued" and got.triplets == 0 and got.input_name == "clip.mp4"
+        store.close()
+    cols = {r[1] for r in sqlite3.connect(tmp_path / "traceforge.db").execute("PRAGMA table_info(jobs)")}
+    assert {"triplets", "triplets_3d", "triplets_2d", "chunks", "claims"} <= cols
