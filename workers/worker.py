@@ -234,6 +234,10 @@ def _make_attempt_dir(work: Path) -> None:
             work.mkdir(parents=True, exist_ok=False)
         except FileNotFoundError:  # the empty attempts/ folder was just removed by the previous attempt
             work.mkdir(parents=True, exist_ok=False)
+    except FileExistsError:
+        # Claim numbers are never reused, so this is a restored or hand-copied data folder: not the
+        # storage's fault, and the next claim gets a fresh number (a transient failure).
+        raise RuntimeError(f"attempt folder {work.name} already exists; the next attempt uses a new one") from None
     except OSError as e:
         raise AttemptDirError(f"cannot create the job's work folder on the server ({e.strerror or e}); "
                               "the server's data folder is not writable or full") from e
