@@ -170,6 +170,12 @@ class TrackConfig:
     """flowlk: how far, working pixels, the alignment may move a point from its flow prediction."""
     refind_px: int = 8
     """flowlk: ... and from its motion-model prediction (re-finding after occlusion or a miss)."""
+    refind_wide_px: int = 32
+    """flowlk: radius, working pixels, of the exhaustive search that re-finds a textured point neither
+    prediction pinned (a long occlusion leaves the prediction far off); 0 turns it off."""
+    refind_margin: float = 0.1
+    """flowlk: the wide search's best correlation must beat the best one elsewhere by this much
+    (repeated texture is ambiguous, not a re-find)."""
     jacobian_px: float = 4.0
     """flowlk: spacing, working pixels, of the flow samples that give a patch's local affine change."""
     min_texture: float = 4.0

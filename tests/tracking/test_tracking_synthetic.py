@@ -51,17 +51,22 @@ def test_flowlk_on_the_hard_scene(hard):
     assert np.percentile(err[pinned], 90) <= 1.0  # points held by their own texture: 0.5 px
     assert np.median(err[both & ~pinned]) > np.median(err[pinned])  # conf tells the two apart
     agree = (tr.vis == gt["vis"]).mean()
-    assert agree >= 0.90  # measured 0.92 (goal 0.95; the plain walls' carried points cost most)
+    assert agree >= 0.93  # measured 0.945, one homography 0.923 (goal 0.95; the plain walls' carried points cost most)
     found, n = reappeared(tr, gt)
-    assert n > 100 and found / n >= 0.6  # measured 0.65 (goal 0.90)
+    # Measured 0.66, one homography 0.62 (goal 0.90). Textured points are re-found 85% of the
+    # time; points on the plain walls (a fifth of the events) are carried 5-15 px off before the
+    # pole reaches them, and with no texture of their own nothing can re-find them.
+    assert n > 100 and found / n >= 0.62
     lk = TRACKERS.create("lk", Config()).track(clip, q)
     assert tr.vis[gt["vis"]].mean() >= lk.vis[gt["vis"]].mean() + 0.4  # 0.93 against 0.41
     assert reappeared(lk, gt)[0] < found
 
 
-def test_moving_box_points_that_pin_are_exact(hard):
-    """The turning box: measured 32 px median at chunk end over all its points (goal 1 px): points
-    that lose their own match are then placed by the background's motion. Where the box's own
+def test_moving_box_keeps_its_own_motion_behind_the_pole(hard):
+    """The turning box, which the pole covers almost wholly around frame 24: its points keep the
+    box's motion layer while hidden and are searched for when it shows again. Measured 4.9 px
+    median at chunk end over its 24 points (one homography for the whole grid: 33.8 px; goal 1 px:
+    the box's edge points lock onto the floor, its plain top face is carried). Where the box's own
     texture pins them (affine-warped reference), they are sub-pixel."""
     seq, q, clip, gt = hard
     tr = TRACKERS.create("flowlk", Config()).track(clip, q)
@@ -69,6 +74,9 @@ def test_moving_box_points_that_pin_are_exact(hard):
     err = np.linalg.norm(np.nan_to_num(tr.uv, nan=1e6) - gt["uv"], axis=-1)
     pinned = tr.vis & gt["vis"] & (tr.conf >= 0.5) & box[None]
     assert pinned[T // 2:].sum() >= 50 and np.median(err[pinned]) <= 0.5
+    end = gt["vis"][-1] & box
+    assert end.sum() >= 20 and np.median(err[-1, end]) <= 8.0
+    assert tr.vis[-1, end].mean() >= 0.7  # measured 0.79 (one homography: 0.38)
 
 
 def test_queries_from_several_frames_share_the_clip_cache(hard):

@@ -133,3 +133,66 @@ def align(ref: np.ndarray, ref_blur: np.ndarray, q: np.ndarray, A: np.ndarray, c
     mc, sc = _stats(cur_c, w)
     return Match(pos=pos.astype(np.float32), ok=ok, score=ncc(t_c, cur_c, w), score_blur=ncc(t_b, c_b, blur),
                  texture=texture, mean_change=np.abs(mc - mt), sd_rise=sc - st_)
+
+
+def search(ref_blur: np.ndarray, q: np.ndarray, A: np.ndarray, cur_blur: np.ndarray, pred: np.ndarray,
+           half: int, radius: int, step: int = 2, exclude: int = 2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exhaustive NCC search (``cv2.matchTemplate``) of each warped reference patch within ``radius``
+    pixels of ``pred``, on the blurred images sampled every ``step`` pixels: the wide re-find of a point
+    whose prediction is too far off for LK (after a long occlusion the prediction can be tens of pixels
+    off). Returns (positions (N, 2), best score (N,), margin (N,)): the margin is the best score minus
+    the best one more than ``exclude`` samples away, so repeated texture (two equally good places)
+    reads as ambiguous."""
+    n = len(q)
+    pos = np.asarray(pred, np.float32).copy()
+    best = np.full(n, -1.0, np.float32)
+    margin = np.zeros(n, np.float32)
+    if not n:
+        return pos, best, margin
+    k = max(1, half // step)
+    g = _grid(k) * step
+    Ainv = np.linalg.inv(A).astype(np.float32)
+    off = np.einsum("nij,abj->nabi", Ainv, g)  # (N, S, S, 2) template offsets in the reference
+    t_maps = q[:, None, None, :].astype(np.float32) + off
+    m = -(-radius // step) + k
+    tiles = cv2.remap(cur_blur, *(np.ascontiguousarray(x) for x in _tile_maps(pred, m, step)), cv2.INTER_LINEAR,
+                      borderMode=cv2.BORDER_REPLICATE).reshape(n, 2 * m + 1, 2 * m + 1)
+    tmpl = cv2.remap(ref_blur, np.ascontiguousarray(t_maps[..., 0].reshape(-1, 2 * k + 1)),
+                     np.ascontiguousarray(t_maps[..., 1].reshape(-1, 2 * k + 1)), cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_REPLICATE).reshape(n, 2 * k + 1, 2 * k + 1)
+    flat = tmpl.reshape(n, -1).std(axis=1) < 1e-3
+    for i in np.flatnonzero(~flat):
+        r = cv2.matchTemplate(tiles[i], tmpl[i], cv2.TM_CCOEFF_NORMED)
+        _, b, _, (x, y) = cv2.minMaxLoc(r)
+        r[max(0, y - exclude):y + exclude + 1, max(0, x - exclude):x + exclude + 1] = -1.0
+        best[i], margin[i] = b, b - r.max()
+        pos[i] = pred[i] + (np.array([x, y], np.float32) - (m - k)) * step
+    return pos, best, margin
+
+
+def _tile_maps(centres: np.ndarray, m: int, step: int) -> tuple[np.ndarray, np.ndarray]:
+    """Sampling maps of (2m+1)^2 tiles every ``step`` pixels around ``centres``, stacked vertically."""
+    g = _grid(m) * step
+    n, s = len(centres), 2 * m + 1
+    mx = (centres[:, 0, None, None] + g[None, ..., 0]).astype(np.float32).reshape(n * s, s)
+    my = (centres[:, 1, None, None] + g[None, ..., 1]).astype(np.float32).reshape(n * s, s)
+    return mx, my
+
+
+def merge(a: Match, rows: np.ndarray, b: Match, sel: np.ndarray) -> Match:
+    """Match ``a`` with its rows ``rows`` replaced by the rows ``sel`` of match ``b``."""
+    out = {}
+    for f in Match.__dataclass_fields__:
+        x = getattr(a, f).copy()
+        x[rows] = getattr(b, f)[sel]
+        out[f] = x
+    return Match(**out)
+
+
+def pick(a: Match, rows: np.ndarray, b: Match, use_b: np.ndarray) -> Match:
+    """Per point, match ``b`` where ``use_b`` else row ``rows`` of match ``a``."""
+    out = {}
+    for f in Match.__dataclass_fields__:
+        x, y = getattr(a, f)[rows], getattr(b, f)
+        out[f] = np.where(use_b.reshape((-1,) + (1,) * (x.ndim - 1)), y, x)
+    return Match(**out)

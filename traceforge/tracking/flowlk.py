@@ -14,14 +14,21 @@ Per frame t and point (all steps batched over the points; the README's tracker s
    matches its reference at neither scale, or a texture-poor point whose patch changed to something
    else (a new mean or new texture). Blur and flatness alone are not evidence. ``conf`` says how the
    position was held: the match score when pinned by its own texture, ``carried_conf`` when carried.
-4. **Re-find.** A point that did not pin at its flow prediction is placed by the motion of the pinned
-   points: a RANSAC homography reference -> t plus their residuals, interpolated from the nearest
-   ones with a robust weight (the grid is a mesh). That is drift-free, and right where the flow is
-   not (texture-poor regions under fast rotation; near an occluder, which drags the flow along). It
-   is aligned there with a wider search; a point that is not visible comes back as soon as it
-   matches its reference (or, texture-poor, as soon as its patch looks like itself again).
-5. **Mesh.** Each point's affine map is refitted to its nearest pinned neighbours (reference ->
-   frame t), so templates follow rotation and foreshortening without the drift of chained Jacobians.
+4. **Layers.** The pinned points of each query grid are split into motion layers
+   (:mod:`._layers`): the static scene under the camera's motion, and each object that moves on its
+   own, each with a RANSAC homography reference -> t. A point keeps the layer it was last explained
+   by (a texture-poor one follows the layer its flow moves with).
+5. **Re-find.** A point that did not pin at its flow prediction is placed by its own layer's
+   homography plus the residuals of its nearest pinned neighbours on that layer, interpolated with a
+   robust weight (the grid is a mesh). That is drift-free, and right where the flow is not
+   (texture-poor regions under fast rotation; near an occluder, which drags the flow along; an object
+   behind an occluder, whose layer goes on at constant velocity). It is aligned there with a wider
+   search, and a hidden textured point is also searched for exhaustively within ``refind_wide_px``
+   (after a long occlusion the prediction can be far off). A point that is not visible comes back as
+   soon as it matches its reference (or, texture-poor, as soon as its patch looks like itself again).
+6. **Mesh.** Each point's affine map is refitted to its nearest pinned neighbours on its layer
+   (reference -> frame t), so templates follow rotation and foreshortening without the drift of
+   chained Jacobians.
 
 Queries may be (N, 2) pixels in frame 0 or (N, 3) rows ``(t, u, v)``: a point starts at its own
 frame and is tracked forwards (NaN and not visible before it). Per-frame grey images and flow live
@@ -33,13 +40,12 @@ from __future__ import annotations
 
 import logging
 
-import cv2
 import numpy as np
 
 from ..config import Config
 from ..registry import TRACKERS
 from ..types import Clip, Tracks
-from . import _patch
+from . import _layers, _patch
 from ._frames import FrameStore, to_source, to_work, work_scale
 
 log = logging.getLogger(__name__)
@@ -90,6 +96,7 @@ class FlowLKTracker:
         q = to_work(quv, s).astype(np.float32)
         self._lo, self._hi = to_work(np.zeros(2), s), to_work(np.array([W - 1.0, H - 1.0]), s)
         st = _State(T, N)
+        st.layers = {int(r): _layers.Layers(N, outlier_px=c.model_outlier_px) for r in np.unique(qt)}
         for t in range(T):
             new = np.flatnonzero(qt == t)
             st.P[t, new], st.vis[t, new], st.conf[t, new] = q[new], True, 1.0
@@ -97,6 +104,8 @@ class FlowLKTracker:
             if len(act):
                 self._step(fs, t, act, qt, q, st)
                 self._mesh_affine(st, t, act, qt, q)
+                held = act[st.vis[t, act] & (st.conf[t, act] >= c.pinned_conf)]
+                st.A_pin[held] = st.A[held]
         uv = to_source(st.P, s)
         inside = self._inside(st.P)
         uv[~inside] = np.nan
@@ -120,43 +129,90 @@ class FlowLKTracker:
         pin1 = self._pinned(m1) & known
         st.P[t, act[pin1]], st.A[act[pin1]] = m1.pos[pin1], A_f[pin1]
         st.vis[t, act[pin1]], st.conf[t, act[pin1]] = True, np.clip(m1.score[pin1], 0, 1)
+        for r in np.unique(qt[act]):
+            on = act[pin1 & (qt[act] == r)]
+            st.layers[r].fit(t, q, st.P[t], on)
         rest = np.flatnonzero(~pin1)
         if not len(rest):
             return
         k = act[rest]
-        # The camera's homography plus interpolated residuals of the pinned points: drift-free.
+        seen_before = (st.vis[t - 1, k] & np.all(np.isfinite(f_pred[rest]), 1)
+                       & (m1.texture[rest] < c.min_texture))  # textured points are labelled by their pins
+        for r in np.unique(qt[k]):
+            on = np.flatnonzero(seen_before & (qt[k] == r))
+            st.layers[r].follow_flow(k[on], q, f_pred[rest[on]], t)
+        # Each point's layer homography plus interpolated residuals of the pinned points: drift-free.
         # Measured and dropped: a local affine model of the nearest pinned points as a second
         # hypothesis (verified by its match score) let false matches pin on fr1_rpy (delta_avg 0.64
         # against 0.70), and the flow alone for carried points drifts (0.61).
-        m_pred, A_m = self._motion_model(k, st, t, qt, q)
+        m_pred, A_m, fitted = self._motion_model(k, st, t, qt, q)
         m2 = self._align(fs, t, k, qt, q, A_m, m_pred, c.refind_px, 1)
         has_m = np.all(np.isfinite(m_pred), 1)
         pin2 = self._pinned(m2) & has_m
         was = st.vis[t - 1, k]
         fp = f_pred[rest]
-        use_flow = ~has_m & np.all(np.isfinite(fp), 1)  # too few pinned points for a model
+        # Too few pinned points for a model, or a layer carried on at constant velocity or fitted to
+        # few points, while the point was in view a frame ago: the flow follows it better (fr1_rpy's
+        # fastest chunk: delta_avg 0.75 against 0.66 with the model).
+        use_flow = (~has_m | ((fitted < 2) & was)) & np.all(np.isfinite(fp), 1)
         pos = np.where(pin2[:, None], m2.pos, np.where(use_flow[:, None], fp, m_pred))
         A_new = np.where(use_flow[:, None, None], A_f[rest], A_m)
-        m = _pick(m1, rest, m2, ~use_flow)
+        m = _patch.pick(m1, rest, m2, ~use_flow)
+        # Only hidden points are searched for: one that was in view a frame ago and did not pin is
+        # carried (searching for those too cost 60% of the time on fr1_rpy and made false re-finds).
+        wide = np.flatnonzero(~pin2 & ~was & (m.texture >= c.min_texture) & self._inside(pos))
+        if len(wide) and c.refind_wide_px > 0:
+            m3, A3 = self._search(fs, t, k[wide], qt, q, pos[wide], A_new[wide], st.A_pin[k[wide]])
+            pin3 = self._pinned(m3)
+            w3 = wide[pin3]
+            pin2[w3], pos[w3], A_new[w3] = True, m3.pos[pin3], A3[pin3]
+            m = _patch.merge(m, w3, m3, pin3)
         textured = m.texture >= c.min_texture
         evidence = np.where(textured, (m.score < c.ncc_occluded) & (m.score_blur < c.ncc_occluded),
                             (m.mean_change > c.flat_mean_change) | (m.sd_rise > c.flat_sd_rise))
         inside = self._inside(pos)
-        seen = inside & (pin2 | np.where(was, ~evidence, ~textured & ~evidence))
+        # A hidden texture-poor point comes back unpinned only where its layer was fitted in this
+        # frame: a layer carried on at constant velocity is a guess, not evidence of where it is.
+        seen = inside & (pin2 | np.where(was, ~evidence, ~textured & ~evidence & (fitted > 0)))
         st.P[t, k], st.A[k] = pos, A_new
         st.vis[t, k] = seen
         st.conf[t, k] = np.where(pin2, np.clip(m2.score, 0, 1), c.carried_conf) * seen
 
+    def _search(self, fs, t, idx, qt, q, pred, A, A_pin) -> tuple[_patch.Match, np.ndarray]:
+        """The wide re-find: an exhaustive search within ``refind_wide_px`` of ``pred`` for the
+        reference patch warped by the motion model's map and by the point's last pinned map (a
+        surface that turned while it was hidden), then alignment at the best unambiguous place."""
+        c = self.cfg
+        best = np.full(len(idx), -1.0, np.float32)
+        pos, A_best = pred.copy(), A.copy()
+        turned = np.abs(A_pin - A).max(axis=(1, 2)) > 0.05  # the last pinned map differs: try it too
+        for A_try, rows in ((A, np.ones(len(idx), bool)), (A_pin, turned)):
+            for r in np.unique(qt[idx[rows]]):
+                sel = np.flatnonzero(rows & (qt[idx] == r))
+                p, score, margin = _patch.search(fs.blurred(r), q[idx[sel]], A_try[sel], fs.blurred(t), pred[sel],
+                                                 c.half_window, c.refind_wide_px)
+                score = np.where(margin >= c.refind_margin, score, -1.0)
+                better = score > best[sel]
+                best[sel[better]], pos[sel[better]], A_best[sel[better]] = score[better], p[better], A_try[sel[better]]
+        m = self._align(fs, t, idx, qt, q, A_best, pos, 3, 1)
+        m.ok &= best >= c.ncc_pin
+        return m, A_best
+
     def _mesh_affine(self, st: "_State", t: int, act: np.ndarray, qt, q) -> None:
         """Replace the chained affine maps by a fit, from the reference to frame t, to the nearest
-        pinned points of the same reference frame: chaining flow Jacobians drifts, the mesh does not."""
+        pinned points of the same reference frame and motion layer: chaining flow Jacobians drifts,
+        the mesh does not, and a point on a turning box takes its map from the box, not the floor."""
         c = self.cfg
         pinned = st.vis[t] & (st.conf[t] >= c.pinned_conf)
-        for r in np.unique(qt[act]):
-            src = np.flatnonzero(pinned & (qt == r))
-            rows = act[(qt[act] == r) & np.all(np.isfinite(st.P[t, act]), 1)]
+        for r, lab in {(int(r), int(st.layers[r].label[i])) for r, i in zip(qt[act], act)}:
+            same = (qt == r) & (st.layers[r].label == lab)
+            src = np.flatnonzero(pinned & same)
+            rows = act[same[act] & np.all(np.isfinite(st.P[t, act]), 1)]
             k = min(c.model_neighbours, len(src))
             if k < 4 or not len(rows):
+                H = st.layers[r].homography(lab, t)
+                if H is not None and len(rows):  # too few pinned neighbours: the layer's own map
+                    st.A[rows] = _layers.jacobian(H, q[rows].astype(np.float64))
                 continue
             d = np.linalg.norm(q[src][None] - q[rows][:, None], axis=-1)
             d[src[None] == rows[:, None]] = np.inf  # a point does not explain itself
@@ -207,40 +263,42 @@ class FlowLKTracker:
         J[:, :, 1] = (f[:, 2] - f[:, 3]) / (2 * h)
         return np.eye(2, dtype=np.float32)[None] + np.clip(J, -0.3, 0.3)
 
-    def _motion_model(self, gone, st: "_State", t, qt, q) -> tuple[np.ndarray, np.ndarray]:
-        """Positions (n, 2) and linear maps (n, 2, 2) of points ``gone`` from the points pinned in
-        frame t that share their reference frame: a RANSAC homography reference -> t (the camera's
-        motion over a static scene, exact for rotation) plus the residuals of the nearest pinned
-        points, interpolated (objects that move on their own, parallax). NaN where too few."""
+    def _motion_model(self, gone, st: "_State", t, qt, q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Positions (n, 2), linear maps (n, 2, 2) and fit (n,: 0 carried on, 1 few inliers, 2 fitted)
+        in frame t of points ``gone`` from their motion layer
+        (:mod:`._layers`): the layer's homography reference -> t plus the residuals of the nearest
+        points pinned in frame t on the same layer, interpolated (parallax, a non-planar object).
+        NaN where the layer has no homography."""
         c = self.cfg
         pred = np.full((len(gone), 2), np.nan, np.float32)
         M = np.tile(np.eye(2, dtype=np.float32), (len(gone), 1, 1))
+        fitted = np.zeros(len(gone), np.int8)
         pinned = st.vis[t] & (st.conf[t] >= c.pinned_conf)
         for r in np.unique(qt[gone]):
-            rows = np.flatnonzero(qt[gone] == r)
-            src = np.flatnonzero(pinned & (qt == r))
-            if len(src) < 8:
-                continue
-            H, _ = cv2.findHomography(q[src].astype(np.float64), st.P[t, src].astype(np.float64), cv2.RANSAC,
-                                      c.model_outlier_px)
-            if H is None:
-                continue
-            x = q[gone[rows]].astype(np.float64)
-            res = st.P[t, src] - _homography(H, q[src])
-            d = np.linalg.norm(q[src][None] - x[:, None], axis=-1)
-            k = min(c.model_neighbours, len(src))
-            near = np.argpartition(d, k - 1, axis=1)[:, :k]
-            dn = np.take_along_axis(d, near, 1)
-            w = 1.0 / (dn + c.model_reach_px) ** 2
-            rn = res[near]  # (n, k, 2)
-            # Neighbours on another object (a hand passing a still background point) disagree with
-            # the majority: down-weight residuals far from the neighbourhood's median.
-            dev = np.linalg.norm(rn - np.median(rn, axis=1, keepdims=True), axis=-1)
-            w = w / (1.0 + (dev / c.model_outlier_px) ** 2)
-            corr = np.einsum("nk,nki->ni", w, rn) / w.sum(1, keepdims=True)
-            pred[rows] = _homography(H, x) + corr
-            M[rows] = _homography_jacobian(H, x)
-        return pred, M
+            lay = st.layers[r]
+            for lab in np.unique(lay.label[gone[qt[gone] == r]]):
+                rows = np.flatnonzero((qt[gone] == r) & (lay.label[gone] == lab))
+                H = lay.homography(int(lab), t)
+                if H is None:
+                    continue
+                fitted[rows] = 2 if int(lab) in lay.strong else int(int(lab) in lay.now)
+                x = q[gone[rows]].astype(np.float64)
+                pred[rows], M[rows] = _layers.apply(H, x), _layers.jacobian(H, x)
+                src = np.flatnonzero(pinned & (qt == r) & (lay.label == lab))
+                if not len(src):
+                    continue
+                res = st.P[t, src] - _layers.apply(H, q[src])
+                d = np.linalg.norm(q[src][None] - x[:, None], axis=-1)
+                k = min(c.model_neighbours, len(src))
+                near = np.argpartition(d, k - 1, axis=1)[:, :k]
+                w = 1.0 / (np.take_along_axis(d, near, 1) + c.model_reach_px) ** 2
+                rn = res[near]  # (n, k, 2)
+                # A neighbour mislabelled for a frame (it just started moving) disagrees with the rest:
+                # down-weight residuals far from the neighbourhood's median.
+                dev = np.linalg.norm(rn - np.median(rn, axis=1, keepdims=True), axis=-1)
+                w = w / (1.0 + (dev / c.model_outlier_px) ** 2)
+                pred[rows] += np.einsum("nk,nki->ni", w, rn) / w.sum(1, keepdims=True)
+        return pred, M, fitted
 
 class _State:
     """Per-point tracking state: positions (working pixels, kept while occluded as predictions),
@@ -251,25 +309,5 @@ class _State:
         self.vis = np.zeros((T, N), bool)
         self.conf = np.zeros((T, N), np.float32)
         self.A = np.tile(np.eye(2, dtype=np.float32), (N, 1, 1))
-
-
-def _homography(H: np.ndarray, x: np.ndarray) -> np.ndarray:
-    p = np.concatenate([x, np.ones((len(x), 1))], 1) @ H.T
-    return (p[:, :2] / p[:, 2:]).astype(np.float32)
-
-
-def _homography_jacobian(H: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """(n, 2, 2) derivative of the homography at points x: the local affine change of a patch."""
-    p = np.concatenate([x, np.ones((len(x), 1))], 1) @ H.T
-    w = p[:, 2, None, None]
-    J = H[None, :2, :2] / w - (p[:, :2, None] / w) * H[None, 2:3, :2] / w
-    return J.astype(np.float32)
-
-
-def _pick(a: _patch.Match, rows: np.ndarray, b: _patch.Match, use_b: np.ndarray) -> _patch.Match:
-    """Per point, match ``b`` where ``use_b`` else row ``rows`` of match ``a``."""
-    out = {}
-    for f in _patch.Match.__dataclass_fields__:
-        x, y = getattr(a, f)[rows], getattr(b, f)
-        out[f] = np.where(use_b.reshape((-1,) + (1,) * (x.ndim - 1)), y, x)
-    return _patch.Match(**out)
+        self.A_pin = self.A.copy()  # each point's map when it was last pinned by its own texture
+        self.layers: dict[int, _layers.Layers] = {}  # per query frame: the grid's motion layers

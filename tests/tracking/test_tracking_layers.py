@@ -1,0 +1,49 @@
+"""Motion layers (traceforge.tracking._layers) on exact point sets: a static scene seen by a turning
+camera and a box sliding on its own."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from traceforge.tracking import _layers
+
+
+def _scene(t: int, n_bg: int = 60, n_box: int = 16, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    q_bg = rng.uniform([0, 0], [320, 240], (n_bg, 2))
+    q_box = rng.uniform([200, 150], [240, 190], (n_box, 2))
+    q = np.concatenate([q_bg, q_box]).astype(np.float32)
+    cam = np.array([[1, 0.002 * t, 1.5 * t], [-0.002 * t, 1, 0.5 * t], [0, 0, 1]])  # camera pan + roll
+    box = np.array([[1, 0, -4.0 * t], [0, 1, 1.0 * t], [0, 0, 1]]) @ cam  # the box slides on its own
+    p = np.concatenate([_layers.apply(cam, q_bg), _layers.apply(box, q_box)])
+    return q, p, cam, box, n_bg
+
+
+def test_a_box_that_moves_on_its_own_gets_its_own_layer_and_is_carried_while_hidden():
+    q, _, _, _, n_bg = _scene(0)
+    lay = _layers.Layers(len(q), outlier_px=3.0)
+    everyone = np.arange(len(q))
+    for t in range(1, 8):
+        _, p, cam, box, _ = _scene(t)
+        lay.fit(t, q, p, everyone)
+    assert len(set(lay.label[:n_bg])) == 1 and len(set(lay.label[n_bg:])) == 1
+    bg, bx = lay.label[0], lay.label[n_bg]
+    assert bg != bx
+    # The box is hidden for three frames: its layer goes on at constant velocity, exactly here.
+    for t in range(8, 11):
+        _, p, cam, box, _ = _scene(t)
+        lay.fit(t, q, p, everyone[:n_bg])
+        assert np.allclose(_layers.apply(lay.homography(int(bg), t), q[:n_bg]), p[:n_bg], atol=1e-3)
+        pred = _layers.apply(lay.homography(int(bx), t), q[n_bg:])
+        assert np.abs(pred - p[n_bg:]).max() < 0.05
+    assert int(bx) not in lay.now and int(bg) in lay.strong
+
+
+def test_parallax_of_a_static_scene_does_not_split_it():
+    """Points a few pixels off one homography (depth, rolling shutter) stay one layer."""
+    q, p, _, _, n_bg = _scene(5, n_box=0)
+    rng = np.random.default_rng(1)
+    lay = _layers.Layers(len(q), outlier_px=3.0)
+    p = p + rng.uniform(-4, 4, p.shape).astype(np.float32) * (np.arange(len(q)) % 3 == 0)[:, None]
+    lay.fit(5, q, p, np.arange(len(q)))
+    assert set(lay.label) == {0}

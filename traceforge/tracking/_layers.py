@@ -1,0 +1,124 @@
+"""Motion layers of one query grid, for :mod:`traceforge.tracking.flowlk`.
+
+A grid over a scene with a moving object moves as a few layers: the camera's motion of the static
+scene, and each object's own. One homography per layer (reference frame -> frame t) is fitted by
+RANSAC to the layer's points pinned in frame t (exact for camera rotation and for a plane, close for
+a small object). Every point keeps the layer it was last explained by, so a point that is hidden or
+lost is predicted by *its own* layer, not by whatever surrounds it now (a box behind a passing pole
+keeps sliding with the box, not with the pole or the floor). A layer with no pinned point in frame t
+(an object wholly covered) is extrapolated from its last two fits at constant velocity.
+
+Layer 0 is where every point starts; pinned points that no layer explains and that agree among
+themselves on a homography of their own start a new layer.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+NEW_LAYER = 3.0  # unexplained points start a layer when this many outlier scales off every layer
+MAX_EXTRAPOLATE = 12  # frames a covered layer is carried at constant velocity, then held
+
+
+def apply(H: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Points x (n, 2) through homography H -> (n, 2) float32."""
+    p = np.concatenate([x, np.ones((len(x), 1))], 1) @ H.T
+    return (p[:, :2] / p[:, 2:]).astype(np.float32)
+
+
+def jacobian(H: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """(n, 2, 2) derivative of the homography at points x: the local affine change of a patch."""
+    p = np.concatenate([x, np.ones((len(x), 1))], 1) @ H.T
+    w = p[:, 2, None, None]
+    J = H[None, :2, :2] / w - (p[:, :2, None] / w) * H[None, 2:3, :2] / w
+    return J.astype(np.float32)
+
+
+class Layers:
+    """Layer labels of the points of one query grid and each layer's homography history."""
+
+    def __init__(self, n: int, min_points: int = 8, outlier_px: float = 3.0):
+        self.label = np.zeros(n, np.int64)
+        self.min_points, self.outlier_px = min_points, outlier_px
+        self._fits: dict[int, list[tuple[int, np.ndarray]]] = {}  # label -> [(t, H)], last two
+        self._next = 1
+        self.now: dict[int, np.ndarray] = {}  # label -> H fitted in the current frame
+        self.strong: set[int] = set()  # labels fitted in the current frame from min_points inliers or more
+
+    def fit(self, t: int, q: np.ndarray, p: np.ndarray, pinned: np.ndarray) -> None:
+        """Fit each layer to its points ``pinned`` (indices) at positions ``p`` in frame t, move
+        pinned points to the layer that explains them, and start a layer from the unexplained."""
+        self.now, self.strong = {}, set()
+        for lab in np.unique(self.label[pinned]):
+            mem = pinned[self.label[pinned] == lab]
+            if len(mem) >= self.min_points:
+                fit = self._ransac(q[mem], p[mem])
+                if fit is not None:
+                    self.now[int(lab)] = fit[0]
+                    if fit[1]:
+                        self.strong.add(int(lab))
+        if self.now:
+            labs = np.array(sorted(self.now))
+            res = np.stack([np.linalg.norm(apply(self.now[lab], q[pinned]) - p[pinned], axis=1) for lab in labs])
+            best = res.argmin(0)
+            r_best = res[best, np.arange(len(pinned))]
+            ok = r_best < self.outlier_px
+            self.label[pinned[ok]] = labs[best[ok]]
+            # A new layer needs motion clearly its own: parallax and a rolling shutter leave a static
+            # scene's points a few pixels off one homography, which is no reason to split it.
+            rest = pinned[r_best >= NEW_LAYER * self.outlier_px]
+        else:
+            rest = pinned
+        if len(rest) >= self.min_points:
+            H, inl = cv2.findHomography(q[rest].astype(np.float64), p[rest].astype(np.float64), cv2.RANSAC,
+                                        self.outlier_px)
+            if H is not None and inl.sum() >= self.min_points:
+                self.label[rest[inl.ravel() > 0]] = self._next
+                self.now[self._next] = H
+                self.strong.add(self._next)
+                self._next += 1
+        for lab, H in self.now.items():
+            self._fits[lab] = (self._fits.get(lab, []) + [(t, H)])[-2:]
+
+    def follow_flow(self, idx: np.ndarray, q: np.ndarray, flow_pos: np.ndarray, t: int) -> None:
+        """Move points ``idx`` that did not pin (texture-poor, blurred) to the layer that the dense
+        flow says they move with (``flow_pos`` (n, 2), frame t), when it beats their own layer by
+        more than the outlier scale: a plain face of a box that starts to move has no texture to
+        be explained by, but its flow moves with the box."""
+        if len(self.now) < 2 or not len(idx):
+            return
+        labs = np.array(sorted(self.now))
+        d = np.stack([np.linalg.norm(apply(self.now[lab], q[idx]) - flow_pos, axis=1) for lab in labs])
+        own = np.array([d[list(labs).index(lab), i] if lab in self.now else np.inf
+                        for i, lab in enumerate(self.label[idx])])
+        best = d.argmin(0)
+        move = d[best, np.arange(len(idx))] < own - self.outlier_px
+        self.label[idx[move]] = labs[best[move]]
+
+    def homography(self, lab: int, t: int) -> np.ndarray | None:
+        """Layer ``lab``'s homography reference -> frame t: this frame's fit, else its last fits
+        carried on at constant velocity (at most :data:`MAX_EXTRAPOLATE` frames), else None."""
+        if lab in self.now:
+            return self.now[lab]
+        fits = self._fits.get(lab)
+        if not fits:
+            return None
+        t1, H1 = fits[-1]
+        if len(fits) < 2:
+            return H1
+        t0, H0 = fits[0]
+        k = min(t, t1 + MAX_EXTRAPOLATE) - t1
+        if (t1 - t0) != 1 or k <= 0:
+            return H1
+        step = H1 @ np.linalg.inv(H0)  # frame t-1 -> t in image coordinates
+        return np.linalg.matrix_power(step, k) @ H1
+
+    def _ransac(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, bool] | None:
+        H, inl = cv2.findHomography(x.astype(np.float64), y.astype(np.float64), cv2.RANSAC, self.outlier_px)
+        # An existing layer is fitted from as few as 4 inliers (a blurred frame pins few points):
+        # a rough homography places hidden points better than none (fr1_rpy: occlusion accuracy
+        # 0.94 against 0.88 with at least 8).
+        if H is None or inl.sum() < 4:
+            return None
+        return H, int(inl.sum()) >= self.min_points
