@@ -42,3 +42,42 @@ def test_moving_point_and_invalid_pose():
     assert np.allclose(uvz[1, 0], [55, 50, 2.0]) and np.isnan(uvz[2]).all()
     uvz2, v2 = image_space(tracks)
     assert np.isnan(uvz2[..., 2]).all() and v2.all()
+
+
+def _edge_scene(T: int = 6):
+    """A still camera over a box face at 1.0 m in front of a wall at 2.0 m (the edge at u = 40)."""
+    K = geo.intrinsics(100, 100, 40, 30)
+    depth = np.full((T, 60, 80), 2.0, np.float32)
+    depth[:, :, :40] = 1.0
+    return K, depth, np.stack([np.eye(4)] * T)
+
+
+def test_a_track_a_pixel_off_at_a_depth_edge_keeps_its_surface():
+    """The track of a point on the box at u = 38.6 wanders to u = 40.2 (across the edge) in frames
+    2-3: the wall's 2.0 m there is a jump from the box's 1.0 m, so it takes the box's depth within
+    2 px (sampling reads the map) or none (a backend's own per-point depth)."""
+    K, depth, poses = _edge_scene()
+    u = np.array([38.6, 38.8, 40.2, 40.4, 39.0, 38.7])
+    tracks = Tracks(uv=np.stack([u, np.full(6, 30.0)], -1)[:, None].astype(np.float32), vis=np.ones((6, 1), bool))
+    z_plain = point_depth(tracks, Cameras(ok=True, K=K, cam_from_ref=poses, depth=depth), 0.05, 0.1, 20)
+    assert np.allclose(z_plain[:, 0], [1, 1, 2, 2, 1, 1])  # without the check: the wall, twice
+    z = point_depth(tracks, Cameras(ok=True, K=K, cam_from_ref=poses, depth=depth), 0.05, 0.1, 20,
+                    continuity_px=2, continuity_tol=0.03)
+    assert np.allclose(z[:, 0], 1.0)
+    cams = Cameras(ok=True, K=K, cam_from_ref=poses, depth=depth, point_depth=z_plain)
+    z_own = point_depth(tracks, cams, 0.05, 0.1, 20, continuity_px=2, continuity_tol=0.03)
+    assert np.allclose(z_own[[0, 1, 4, 5], 0], 1.0) and np.isnan(z_own[[2, 3], 0]).all()
+
+
+def test_a_point_that_really_moves_in_depth_gets_its_depth_back():
+    """A point that steps from 1.0 m to 1.5 m and stays there: not trusted for MAX_DEPTH_SKIPS
+    frames, then taken (it moved), and followed from there."""
+    from traceforge.lift import MAX_DEPTH_SKIPS
+
+    K, depth, poses = _edge_scene(8)
+    pd = np.array([1.0, 1.0, 1.5, 1.5, 1.5, 1.5, 1.5, 1.5])[:, None]
+    tracks = Tracks(uv=np.full((8, 1, 2), 20.0, np.float32), vis=np.ones((8, 1), bool))
+    cams = Cameras(ok=True, K=K, cam_from_ref=poses, depth=depth, point_depth=pd)
+    z = point_depth(tracks, cams, 0.05, 0.1, 20, continuity_px=2, continuity_tol=0.03)[:, 0]
+    skipped = slice(2, 2 + MAX_DEPTH_SKIPS)
+    assert np.isnan(z[skipped]).all() and np.allclose(z[2 + MAX_DEPTH_SKIPS:], 1.5) and np.allclose(z[:2], 1.0)

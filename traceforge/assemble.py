@@ -21,7 +21,8 @@ def lift_stage(tracks: Tracks, cams: Cameras, cfg: Config) -> tuple[str, np.ndar
         uvz, valid = image_space(tracks)
         return "2d", uvz, valid, "no camera pose for this triplet's reference frame", {}
     if cams.ok:
-        z = point_depth(tracks, cams, c.depth_edge_tol, c.depth_min, c.depth_max)
+        z = point_depth(tracks, cams, c.depth_edge_tol, c.depth_min, c.depth_max, c.depth_continuity_px,
+                        c.depth_continuity_tol)
         fill = float(np.isfinite(z[0]).mean())
         if fill >= c.min_depth_fill:
             uvz, valid = to_reference(tracks, z, cams)

@@ -216,6 +216,13 @@ class PoseConfig:
     """Depth above this (metres) is treated as unknown."""
     depth_edge_tol: float = 0.05
     """Relative depth spread of the 4 neighbours above which sampling takes the nearest pixel."""
+    depth_continuity_tol: float = 0.03
+    """A trace point's depth reading more than this (relative) away from where its last lifted position
+    says it should be is a jump, not trusted for up to 2 frames (a track a pixel off near a depth edge
+    reads the surface behind it); 0 turns the check off."""
+    depth_continuity_px: int = 2
+    """... a jumping point takes the depth within this many pixels that continues it, where depth is
+    read at the track (backends without their own per-point depth); 0: the frame gets no depth."""
     ransac_px: float = 2.0
     """PnP RANSAC inlier threshold, pixels."""
     min_inliers: int = 20

@@ -8,14 +8,66 @@ from . import geometry as geo
 from .types import Cameras, Tracks
 
 
-def point_depth(tracks: Tracks, cams: Cameras, edge_tol: float, zmin: float, zmax: float) -> np.ndarray:
-    """Depth ``Z_t(u, v)`` at every tracked point, (T, N); NaN where unknown or not visible."""
+def point_depth(tracks: Tracks, cams: Cameras, edge_tol: float, zmin: float, zmax: float,
+                continuity_px: int = 0, continuity_tol: float = 0.0) -> np.ndarray:
+    """Depth ``Z_t(u, v)`` at every tracked point, (T, N); NaN where unknown or not visible.
+
+    With ``continuity_tol`` > 0, a depth reading that jumps away from where the point's last lifted
+    position says it should be (more than ``continuity_tol``, relative) is not trusted: a track a
+    pixel or two off near a depth edge reads the surface behind it. The point then takes the depth
+    within ``continuity_px`` pixels that continues it, where the backend's depth map is read at
+    the track (no ``point_depth`` of its own), else no depth in that frame. After
+    :data:`MAX_DEPTH_SKIPS` frames in a row, the new depth is taken: the point really moved.
+    """
     if cams.point_depth is not None:
         z = cams.point_depth.astype(np.float64).copy()
+        r = 0  # the backend reads depth along its own rays (timing, rolling shutter): keep to them
     else:
         z = np.stack([geo.sample_depth(d, uv, edge_tol) for d, uv in zip(cams.depth, tracks.uv)])
+        r = continuity_px
     z[~tracks.vis | ~np.isfinite(z) | (z < zmin) | (z > zmax)] = np.nan
+    if continuity_tol > 0:
+        z = _continue_depth(z, tracks, cams, r, continuity_tol, zmin, zmax)
     return z
+
+
+MAX_DEPTH_SKIPS = 2  # fr1_rpy stillness p90 max: 9.5% (5 frames: 9.1%, never: 8.0%, no check: 11.4%)
+
+
+def _continue_depth(z: np.ndarray, tracks: Tracks, cams: Cameras, r: int, tol: float, zmin: float,
+                    zmax: float) -> np.ndarray:
+    T, N = z.shape
+    o = np.arange(-r, r + 1)
+    du, dv = (x.ravel() for x in np.meshgrid(o, o))
+    last = np.full((N, 3), np.nan)  # each point's last lifted position, reference camera
+    skips = np.zeros(N, np.int64)
+    out = z.copy()
+    for t in range(T):
+        pose = cams.cam_from_ref[t]
+        if not np.all(np.isfinite(pose)):
+            continue
+        uv = tracks.uv[t].astype(np.float64)
+        expect = geo.transform(pose, last)[:, 2]  # where each point's depth should be now
+        with np.errstate(invalid="ignore"):
+            jump = np.isfinite(out[t]) & np.isfinite(expect) & ~(np.abs(out[t] - expect) <= tol * expect)
+        if jump.any() and r > 0:
+            H, W = cams.depth.shape[1:]
+            j = np.flatnonzero(jump)
+            ui = np.clip(np.rint(uv[j, 0]).astype(int)[:, None] + du, 0, W - 1)
+            vi = np.clip(np.rint(uv[j, 1]).astype(int)[:, None] + dv, 0, H - 1)
+            cand = cams.depth[t][vi, ui].astype(np.float64)
+            gap = np.where((cand >= zmin) & (cand <= zmax), np.abs(cand - expect[j, None]), np.inf)
+            best = gap.argmin(axis=1)
+            good = gap[np.arange(len(j)), best] <= tol * expect[j]
+            out[t, j[good]] = cand[np.arange(len(j)), best][good]
+            jump[j[good]] = False
+        drop = jump & (skips < MAX_DEPTH_SKIPS)
+        out[t, drop] = np.nan
+        skips = np.where(drop, skips + 1, 0)
+        have = np.isfinite(out[t])
+        if have.any():
+            last[have] = geo.transform(geo.invert(pose), geo.lift(uv[have], out[t, have], cams.K))
+    return out
 
 
 def to_reference(tracks: Tracks, z: np.ndarray, cams: Cameras) -> tuple[np.ndarray, np.ndarray]:

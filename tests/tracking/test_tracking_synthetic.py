@@ -102,3 +102,15 @@ def test_queries_from_several_frames_share_the_clip_cache(hard):
     assert np.allclose(late[16:], alone.uv, atol=1e-4, equal_nan=True)
     with pytest.raises(ValueError):
         tracker.track(clip, np.c_[np.full(len(q), T), q])
+
+
+def test_flow_is_sampled_at_more_points_than_opencv_maps_have_rows(hard):
+    """cv2.remap refuses maps of more than 32767 rows: 40,000 points at once (many query grids of a
+    long chunk) are sampled exactly as in small batches."""
+    seq, q, clip, gt = hard
+    cfg = Config()
+    store = FrameStore.of(clip, work_scale((W, H), cfg.track.work_size), cfg.track.flow_scale, cfg.track.flow_preset)
+    pts = np.random.default_rng(0).uniform([0, 0], [W - 1, H - 1], (40_000, 2)).astype(np.float32)
+    big = store.sample_flow(0, 1, pts)
+    small = np.concatenate([store.sample_flow(0, 1, pts[i:i + 1000]) for i in range(0, len(pts), 1000)])
+    assert big.shape == (40_000, 2) and np.array_equal(big, small)

@@ -18,6 +18,9 @@ _PRESETS = {"ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST, "fast": cv2.DISOP
             "medium": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM}
 
 
+ROW = 256  # points per row of a flow-sampling map
+
+
 def work_scale(size: tuple[int, int], work_size: int) -> float:
     """Scale from source to working pixels: the long side capped at ``work_size`` (never upscaled)."""
     return min(1.0, work_size / max(size)) if work_size > 0 else 1.0
@@ -91,6 +94,12 @@ class FrameStore:
             return np.zeros((0, 2), np.float32)
         f = self.flow(a, b)
         s = self.flow_scale
-        m = to_work(uv.astype(np.float32), s).reshape(-1, 1, 2)
+        n = len(uv)
+        # The map is laid out ROW points wide: cv2.remap refuses maps of more than 32767 rows, and
+        # many query grids of a long chunk sample tens of thousands of points at once.
+        rows = -(-n // ROW)
+        m = np.zeros((rows * ROW, 2), np.float32)
+        m[:n] = to_work(uv.astype(np.float32), s)
+        m = m.reshape(rows, ROW, 2)
         out = cv2.remap(f, m[..., 0].copy(), m[..., 1].copy(), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        return out.reshape(-1, 2)
+        return out.reshape(-1, 2)[:n]
