@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 
 from traceforge import geometry as geo
-from traceforge.camera._depth_icp import icp_step
+from traceforge.depth_icp import icp_step
 from traceforge.camera.sensor import register_to_reference, valid_depth
 from traceforge.config import Config
 from traceforge.io import open_source

@@ -73,3 +73,32 @@ def test_sample_depth_bilinear_and_edges():
     holes = np.ones((4, 4), np.float32)
     holes[1, 1] = 0
     assert np.isnan(geo.sample_depth(holes, np.array([[1.0, 1.0]])))[0]
+
+
+def _pnp_scene(rng, n=200, outliers=40, noise_px=0.3):
+    """World points in front of a camera at a random pose, their noisy pixels, and gross outliers."""
+    K = geo.intrinsics(500, 500, 320, 240)
+    cam_from_world = random_pose(rng, angle=0.2, dist=0.2)
+    X_cam = np.c_[rng.uniform(-1, 1, n), rng.uniform(-0.8, 0.8, n), rng.uniform(2, 5, n)]
+    X = geo.transform(geo.invert(cam_from_world), X_cam)
+    uv = geo.project(X_cam, K)[:, :2] + rng.normal(scale=noise_px, size=(n, 2))
+    bad = rng.choice(n, outliers, replace=False)
+    uv[bad] += rng.uniform(20, 60, size=(outliers, 2)) * rng.choice([-1, 1], size=(outliers, 2))
+    return K, cam_from_world, X, uv, bad
+
+
+def test_pnp_refined_recovers_the_pose_and_drops_outliers():
+    rng = np.random.default_rng(3)
+    K, gt, X, uv, bad = _pnp_scene(rng)
+    pose, inl, err = geo.pnp_refined(X, uv, K, 2.0, 20)
+    rot, trans = geo.pose_errors(pose[None], gt[None])
+    assert rot[0] < 0.1 and trans[0] < 0.005, (rot, trans)  # degrees, metres (points 2-5 m away)
+    assert not set(inl.tolist()) & set(bad.tolist()) and len(inl) >= 155
+    assert 0.2 < err < 0.6  # the median inlier error is the pixel noise (0.3 px per axis)
+    # From a nearby guess (the previous frame's pose): the same pose, without RANSAC.
+    near = geo.se3(geo.rotation_from_rotvec([0.01, 0, 0]), [0.01, 0, 0]) @ gt
+    pose2, inl2, _ = geo.pnp_refined(X, uv, K, 2.0, 20, init=near, rounds=1)
+    assert np.allclose(pose2, pose, atol=1e-3) and set(inl2.tolist()) == set(inl.tolist())
+    # Too few points, or too few inliers: no pose.
+    assert geo.pnp_refined(X[:5], uv[:5], K, 2.0, 5)[0] is None
+    assert geo.pnp_refined(X, uv, K, 2.0, 190)[0] is None

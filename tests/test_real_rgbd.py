@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from traceforge import geometry as geo
-from traceforge.camera._depth_icp import depth_residual, icp_step
+from traceforge.depth_icp import depth_residual, icp_step
 from traceforge.config import Config
 from traceforge.io import open_source
 from traceforge.io.tum import read_tum_groundtruth, tum_frame_timestamps

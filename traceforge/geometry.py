@@ -188,3 +188,54 @@ def rotvec(R: np.ndarray) -> np.ndarray:
 def rotation_from_rotvec(r: np.ndarray) -> np.ndarray:
     """Rotation matrix (3, 3) of one rotation vector (3,)."""
     return np.stack([rotate(np.asarray(r, np.float64), e) for e in np.eye(3)], axis=1)
+
+
+def pnp_refined(obj: np.ndarray, img: np.ndarray, K: np.ndarray, thr: float, min_inliers: int, *,
+                iters: int = 100, confidence: float = 0.999, rounds: int = 2, init: np.ndarray | None = None,
+                init_frac: float = 0.6) -> tuple[np.ndarray | None, np.ndarray, float]:
+    """``cam_from_world`` (4, 4) from world points ``obj`` (M, 3) seen at pixels ``img`` (M, 2).
+
+    RANSAC (SQPnP) finds the inliers; then, ``rounds`` times, Levenberg-Marquardt refines on them and
+    the inliers are re-collected with the refined pose (reprojection < ``thr`` px), because RANSAC's
+    minimal-sample pose misjudges the points near the threshold. With ``init`` (a 3x4 or 4x4 pose, e.g.
+    the previous frame's) an iterative solve from it is tried first and kept when at least
+    ``init_frac`` of the points fit it; RANSAC runs only when it does not. Returns
+    (pose or None, inlier indices, median inlier reprojection error px; inf on failure).
+    """
+    import cv2  # geometry itself stays importable without OpenCV
+
+    fail = np.inf
+    if len(obj) < max(6, min_inliers):
+        return None, np.zeros(0, int), fail
+    obj = np.ascontiguousarray(obj, np.float64)
+    img = np.ascontiguousarray(img, np.float64)
+
+    def inliers(rv, tv):
+        proj, _ = cv2.projectPoints(obj, rv, tv, K, None)
+        err = np.linalg.norm(proj.reshape(-1, 2) - img, axis=1)
+        return np.flatnonzero(err < thr), err
+
+    found = None
+    if init is not None:
+        rv0, _ = cv2.Rodrigues(np.asarray(init[:3, :3], np.float64))
+        ok, rv, tv = cv2.solvePnP(obj, img, K, None, rv0, np.asarray(init[:3, 3], np.float64).reshape(3, 1).copy(),
+                                  useExtrinsicGuess=True, flags=cv2.SOLVEPNP_ITERATIVE)
+        if ok:
+            inl, _ = inliers(rv, tv)
+            if len(inl) >= max(min_inliers, init_frac * len(obj)):
+                found = rv, tv, inl
+    if found is None:
+        ok, rv, tv, inl = cv2.solvePnPRansac(obj, img, K, None, iterationsCount=iters, reprojectionError=thr,
+                                             confidence=confidence, flags=cv2.SOLVEPNP_SQPNP)
+        if not ok or inl is None or len(inl) < min_inliers:
+            return None, np.zeros(0, int) if inl is None else inl.reshape(-1), fail
+        found = rv, tv, inl.reshape(-1)
+    rv, tv, inl = found
+    err = np.zeros(len(obj))
+    for _ in range(rounds):
+        rv, tv = cv2.solvePnPRefineLM(obj[inl], img[inl], K, None, rv, tv)
+        inl, err = inliers(rv, tv)
+        if len(inl) < min_inliers:
+            return None, inl, fail
+    R, _ = cv2.Rodrigues(rv)
+    return se3(R, tv.reshape(3)), inl, float(np.median(err[inl]))

@@ -20,6 +20,9 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from .. import geometry as geo
+from ..tracking.lk import lk_fb
+
 log = logging.getLogger(__name__)
 
 
@@ -58,16 +61,6 @@ class SfmResult:
 # Tracks
 
 
-def _lk(a, b, p, guess=None, win=15, levels=3):
-    flags, nxt = 0, None
-    if guess is not None:
-        flags, nxt = cv2.OPTFLOW_USE_INITIAL_FLOW, guess.reshape(-1, 1, 2).astype(np.float32).copy()
-    out, st, _ = cv2.calcOpticalFlowPyrLK(
-        a, b, p.reshape(-1, 1, 2).astype(np.float32), nxt, winSize=(win, win), maxLevel=levels,
-        criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03), flags=flags)
-    return out.reshape(-1, 2), st.reshape(-1).astype(bool)
-
-
 def build_tracks(gray: list[np.ndarray], cc) -> FeatureTracks:
     """Track corners through ``gray`` (full-resolution grey frames) at 1/2^downscale resolution.
 
@@ -80,7 +73,6 @@ def build_tracks(gray: list[np.ndarray], cc) -> FeatureTracks:
     T = len(small)
     h, w = small[0].shape
     min_dist = max(3, int(cc.min_corner_distance / s))
-    cols: list[np.ndarray] = []  # per frame: (ids, uv) pairs collected below
     per_frame_ids: list[np.ndarray] = []
     per_frame_uv: list[np.ndarray] = []
     next_id = 0
@@ -108,9 +100,7 @@ def build_tracks(gray: list[np.ndarray], cc) -> FeatureTracks:
     per_frame_uv.append(uv.copy())
     for t in range(1, T):
         if len(uv):
-            fwd, st = _lk(small[t - 1], small[t], uv, win=cc.lk_window)
-            back, st_b = _lk(small[t], small[t - 1], fwd, guess=uv, win=cc.lk_window)
-            ok = st & st_b & (np.linalg.norm(back - uv, axis=1) < cc.fb_max_px / s)
+            fwd, ok = lk_fb(small[t - 1], small[t], uv, cc.lk_window, 3, cc.fb_max_px / s, iters=20, eps=0.03)
             ok &= (fwd[:, 0] >= 0) & (fwd[:, 1] >= 0) & (fwd[:, 0] <= w - 1) & (fwd[:, 1] <= h - 1)
             uv, ids = fwd[ok], ids[ok]
         # Keyframe test: displacement of the tracks alive since the last keyframe.
@@ -134,7 +124,6 @@ def build_tracks(gray: list[np.ndarray], cc) -> FeatureTracks:
     out = np.full((T, M, 2), np.nan, np.float32)
     for t in range(T):
         out[t, per_frame_ids[t]] = (per_frame_uv[t] + 0.5) * s - 0.5
-    del cols
     return FeatureTracks(uv=out, keyframes=keyframes)
 
 
@@ -188,29 +177,6 @@ def normalised(uv: np.ndarray, K: np.ndarray) -> np.ndarray:
 
 def centres_of(Rt: np.ndarray) -> np.ndarray:
     return -np.einsum("tji,tj->ti", Rt[:, :, :3], Rt[:, :, 3])
-
-
-def pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray, thr: float, min_inliers: int,
-        guess: np.ndarray | None = None) -> tuple[np.ndarray | None, np.ndarray, float]:
-    """cam_from_world 3x4 from 3D-2D pairs (RANSAC + LM on the inliers); (None, ...) on failure."""
-    if len(obj) < max(6, min_inliers):
-        return None, np.zeros(0, int), np.inf
-    obj = np.ascontiguousarray(obj, np.float64)
-    img = np.ascontiguousarray(img, np.float64)
-    ok, rvec, tvec, inl = cv2.solvePnPRansac(obj, img, K, None, iterationsCount=100, reprojectionError=thr,
-                                             confidence=0.999, flags=cv2.SOLVEPNP_SQPNP)
-    if not ok or inl is None or len(inl) < min_inliers:
-        return None, np.zeros(0, int), np.inf
-    inl = inl.reshape(-1)
-    for _ in range(2):
-        rvec, tvec = cv2.solvePnPRefineLM(obj[inl], img[inl], K, None, rvec, tvec)
-        proj, _ = cv2.projectPoints(obj, rvec, tvec, K, None)
-        err = np.linalg.norm(proj.reshape(-1, 2) - img, axis=1)
-        inl = np.flatnonzero(err < thr)
-        if len(inl) < min_inliers:
-            return None, inl, np.inf
-    R, _ = cv2.Rodrigues(rvec)
-    return np.hstack([R, tvec.reshape(3, 1)]), inl, float(np.median(err[inl]))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -403,11 +369,11 @@ def reconstruct(gray: list[np.ndarray], W: int, H: int, K0: np.ndarray | None, c
             failed.append(k)
             continue
         obj = np.stack([X[t] for t in tids])
-        pose, inl, err = pnp(obj, obs[k, tids].astype(np.float64), K, cc.ransac_px * 2, cc.min_pnp_points)
+        pose, inl, err = geo.pnp_refined(obj, obs[k, tids], K, cc.ransac_px * 2, cc.min_pnp_points)
         if pose is None:
             failed.append(k)
             continue
-        Rt[k] = pose
+        Rt[k] = pose[:3]
         add_points([k])
         since_ba += 1
         if since_ba >= cc.ba_every:
@@ -438,9 +404,9 @@ def reconstruct(gray: list[np.ndarray], W: int, H: int, K0: np.ndarray | None, c
             poses[t] = np.vstack([Rt[t], [0, 0, 0, 1]])
             continue
         m = vis[t, tids]
-        pose, inl, err = pnp(Xa[m], obs[t, tids[m]].astype(np.float64), K, cc.ransac_px * 2, cc.min_pnp_points)
+        pose, inl, err = geo.pnp_refined(Xa[m], obs[t, tids[m]], K, cc.ransac_px * 2, cc.min_pnp_points)
         if pose is not None and err <= cc.max_frame_reproj_px:
-            poses[t] = np.vstack([pose, [0, 0, 0, 1]])
+            poses[t] = pose
             reproj.append(err)
     poses[0] = np.eye(4)
 

@@ -291,17 +291,15 @@ def register_frames(tracks: Tracks, poses: np.ndarray, good: np.ndarray, K: np.n
                     static: np.ndarray, c: ColmapConfig) -> tuple[np.ndarray, np.ndarray, float | None]:
     """Poses of the frames without one: PnP of the static grid points (reference 3D) against their
     tracked pixels. Returns (poses, good, median reprojection error px)."""
-    from ._sfm import pnp
-
     poses, good = poses.copy(), good.copy()
     uv = tracks.uv.astype(np.float64)
     fin = static & np.isfinite(X_ref[:, 0])
     errs = []
     for t in np.flatnonzero(~good):
         m = fin & tracks.vis[t] & np.isfinite(uv[t, :, 0])
-        pose, _, err = pnp(X_ref[m], uv[t, m], K, c.ransac_px * 2, c.min_pnp_points)
+        pose, _, err = geo.pnp_refined(X_ref[m], uv[t, m], K, c.ransac_px * 2, c.min_pnp_points)
         if pose is not None and err <= c.max_frame_reproj_px * 2:
-            poses[t] = np.vstack([pose, [0, 0, 0, 1]])
+            poses[t] = pose
             good[t] = True
             errs.append(err)
     return poses, good, (float(np.median(errs)) if errs else None)
@@ -383,32 +381,12 @@ def _cluster_motion(X: np.ndarray, uv: np.ndarray, vis: np.ndarray, in_prefix: n
         if len(sel) and in_prefix[t, sel].all():
             M[t] = Rt[t]
         elif len(sel) >= 6:
-            obj, img = X[sel], uv[t, sel]
-            found = None
-            if prev is not None:
-                rv, _ = cv2.Rodrigues(prev[:, :3])
-                ok, rv, tv = cv2.solvePnP(obj, img, K, None, rv, prev[:, 3].copy(), useExtrinsicGuess=True,
-                                          flags=cv2.SOLVEPNP_ITERATIVE)
-                if ok:
-                    found = (rv, tv)
-            for attempt in range(2):
-                if found is None:
-                    ok, rv, tv, _ = cv2.solvePnPRansac(obj, img, K, None, iterationsCount=100, reprojectionError=3.0,
-                                                       confidence=0.99, flags=cv2.SOLVEPNP_SQPNP)
-                    if not ok:
-                        break
-                    found = (rv, tv)
-                rv, tv = found
-                R, _ = cv2.Rodrigues(rv)
-                pp = obj @ R.T + tv.reshape(1, 3)
-                e = np.linalg.norm(pp[:, :2] / pp[:, 2:] * [K[0, 0], K[1, 1]] + K[:2, 2] - img, axis=1)
-                k = (e < 3.0) & (pp[:, 2] > 0)
-                if k.sum() >= max(6, 0.6 * len(sel)) or (attempt == 1 and k.sum() >= 6):
-                    rv, tv = cv2.solvePnPRefineLM(obj[k], img[k], K, None, rv, tv)
-                    R, _ = cv2.Rodrigues(rv)
-                    M[t] = np.hstack([R, tv.reshape(3, 1)])
-                    break
-                found = None
+            # From the previous frame's motion when at least 60 % of the points still fit it (the
+            # object moves smoothly), else RANSAC; one refinement, as the inliers are re-collected below.
+            pose, _, _ = geo.pnp_refined(X[sel], uv[t, sel], K, 3.0, 6, confidence=0.99, rounds=1, init=prev,
+                                         init_frac=0.6)
+            if pose is not None:
+                M[t] = pose[:3]
         if np.isfinite(M[t, 0, 0]):
             pp = X @ M[t, :, :3].T + M[t, :, 3]
             with np.errstate(divide="ignore", invalid="ignore"):

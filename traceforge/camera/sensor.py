@@ -32,36 +32,11 @@ def valid_depth(z: np.ndarray, cfg) -> np.ndarray:
     return np.isfinite(z) & (z >= cfg.depth_min) & (z <= cfg.depth_max)
 
 
-def register_to_reference(
-    obj: np.ndarray, img: np.ndarray, K: np.ndarray, cfg, guess: np.ndarray | None = None
-) -> tuple[np.ndarray | None, dict]:
+def register_to_reference(obj: np.ndarray, img: np.ndarray, K: np.ndarray, cfg) -> tuple[np.ndarray | None, dict]:
     """``cam_from_ref`` from reference-camera points ``obj`` (M, 3) seen at pixels ``img`` (M, 2)."""
-    stats = {"points": int(len(obj)), "inliers": 0, "reproj_px": None}
-    if len(obj) < max(6, cfg.min_inliers):
-        return None, stats
-    ok, rvec, tvec, inl = cv2.solvePnPRansac(
-        obj.astype(np.float64), img.astype(np.float64), K, None,
-        iterationsCount=200, reprojectionError=cfg.ransac_px, confidence=0.999,
-        flags=cv2.SOLVEPNP_SQPNP,
-    )
-    if not ok or inl is None or len(inl) < cfg.min_inliers:
-        stats["inliers"] = 0 if inl is None else int(len(inl))
-        return None, stats
-    inl = inl.reshape(-1)
-    rvec, tvec = cv2.solvePnPRefineLM(obj[inl], img[inl], K, None, rvec, tvec)
-    # Re-collect inliers with the refined pose, then refine once more on them.
-    proj, _ = cv2.projectPoints(obj, rvec, tvec, K, None)
-    err = np.linalg.norm(proj.reshape(-1, 2) - img, axis=1)
-    inl = np.flatnonzero(err < cfg.ransac_px)
-    if len(inl) < cfg.min_inliers:
-        stats["inliers"] = int(len(inl))
-        return None, stats
-    rvec, tvec = cv2.solvePnPRefineLM(obj[inl], img[inl], K, None, rvec, tvec)
-    proj, _ = cv2.projectPoints(obj[inl], rvec, tvec, K, None)
-    err = np.linalg.norm(proj.reshape(-1, 2) - img[inl], axis=1)
-    R, _ = cv2.Rodrigues(rvec)
-    stats.update(inliers=int(len(inl)), reproj_px=float(np.median(err)))
-    return geo.se3(R, tvec.reshape(3)), stats
+    pose, inl, err = geo.pnp_refined(obj, img, K, cfg.ransac_px, cfg.min_inliers, iters=200)
+    return pose, {"points": int(len(obj)), "inliers": int(len(inl)),
+                  "reproj_px": None if pose is None else err}
 
 
 @dataclasses.dataclass
@@ -177,7 +152,7 @@ def _depth_fallback(clip: Clip, kf: int, poses: np.ndarray, K: np.ndarray, c, st
     constant angular and linear velocity. Motion blur smears colour corners but hardly the depth, so
     this carries the chain through a few blurred frames until corners track again. Returns the frame
     or None when ICP does not fit."""
-    from ._depth_icp import icp_step
+    from ..depth_icp import icp_step
 
     t = kf + 1
     if c.depth_fallback_mm <= 0 or t >= len(poses):

@@ -48,11 +48,10 @@ import cv2
 import numpy as np
 
 from ..config import ChunkConfig, EventConfig
+from ..tracking.lk import lk_fb
 from ..types import Chunk, Frame
 
 log = logging.getLogger(__name__)
-
-_LK_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03)
 
 
 def step_frames(cfg: EventConfig, fps: float) -> int:
@@ -81,12 +80,6 @@ def _grid(w: int, h: int, step: int) -> np.ndarray:
     return np.stack([u.ravel(), v.ravel()], axis=1).astype(np.float32)
 
 
-def _lk(a: np.ndarray, b: np.ndarray, p: np.ndarray, min_eig: float) -> tuple[np.ndarray, np.ndarray]:
-    q, st, _ = cv2.calcOpticalFlowPyrLK(a, b, p.reshape(-1, 1, 2), None, winSize=(15, 15), maxLevel=3,
-                                        criteria=_LK_CRITERIA, minEigThreshold=min_eig)
-    return q.reshape(-1, 2), st.reshape(-1).astype(bool)
-
-
 def epipolar_distance(F: np.ndarray, p: np.ndarray, q: np.ndarray) -> np.ndarray:
     """First-order geometric (Sampson) distance, pixels, of correspondences p -> q from ``F``."""
     x1 = np.c_[p, np.ones(len(p))]
@@ -102,11 +95,7 @@ def pair_motion(a: np.ndarray, b: np.ndarray, cfg: EventConfig) -> PairMotion:
     """Motion between grey images ``a`` and ``b`` (same size) that the camera does not explain."""
     h, w = a.shape
     p = _grid(w, h, cfg.grid_step)
-    q, ok = _lk(a, b, p, cfg.min_eig)
-    if ok.any():
-        back, ok_b = _lk(b, a, q[ok], cfg.min_eig)
-        good = ok_b & (np.linalg.norm(back - p[ok], axis=1) < cfg.fb_max_px)
-        ok[np.flatnonzero(ok)[~good]] = False
+    q, ok = lk_fb(a, b, p, 15, 3, cfg.fb_max_px, back_from_p=False, iters=20, eps=0.03, min_eig=cfg.min_eig)
     ok &= np.all(np.isfinite(q), axis=1)
     p, q = p[ok], q[ok]
     n = len(p)

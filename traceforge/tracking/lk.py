@@ -21,18 +21,32 @@ def gray_frames(clip: Clip) -> list[np.ndarray]:
 
 
 def lk_step(a: np.ndarray, b: np.ndarray, p: np.ndarray, win: int, levels: int, guess: np.ndarray | None = None,
-            iters: int = 30, eps: float = 0.01) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            iters: int = 30, eps: float = 0.01, min_eig: float | None = None
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One pyramidal LK call: points ``p`` (N, 2) of grey image ``a`` found in ``b`` (starting at
-    ``guess`` when given) -> (positions (N, 2), status (N,) bool, patch error (N,))."""
+    ``guess`` when given) -> (positions (N, 2), status (N,) bool, patch error (N,)). ``min_eig``:
+    OpenCV's ``minEigThreshold`` (a point on too flat a patch fails); None keeps OpenCV's default."""
     flags = 0
     nxt = None
     if guess is not None:
         flags |= cv2.OPTFLOW_USE_INITIAL_FLOW
         nxt = guess.reshape(-1, 1, 2).astype(np.float32).copy()
+    extra = {} if min_eig is None else {"minEigThreshold": min_eig}
     out, st, err = cv2.calcOpticalFlowPyrLK(
         a, b, p.reshape(-1, 1, 2).astype(np.float32), nxt, winSize=(win, win), maxLevel=levels,
-        criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, iters, eps), flags=flags)
+        criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, iters, eps), flags=flags, **extra)
     return out.reshape(-1, 2), st.reshape(-1).astype(bool), err.reshape(-1)
+
+
+def lk_fb(a: np.ndarray, b: np.ndarray, p: np.ndarray, win: int, levels: int, fb_max_px: float,
+          back_from_p: bool = True, **kw) -> tuple[np.ndarray, np.ndarray]:
+    """Points ``p`` (N, 2) of ``a`` found in ``b``, forward-backward checked -> (positions (N, 2), ok (N,)):
+    a point is kept when both LK calls converge and tracking it back lands within ``fb_max_px`` of
+    where it started. ``back_from_p`` starts the backward search at ``p`` (else at the forward
+    position); ``kw`` goes to :func:`lk_step` (stopping criteria, ``min_eig``)."""
+    fwd, st, _ = lk_step(a, b, p, win, levels, **kw)
+    back, st_b, _ = lk_step(b, a, fwd, win, levels, guess=p if back_from_p else None, **kw)
+    return fwd, st & st_b & (np.linalg.norm(back - p, axis=1) < fb_max_px)
 
 
 @TRACKERS.register("lk", auto_priority=100)
@@ -90,9 +104,7 @@ class LKTracker:
     def _step(self, pyr, t, idx, starts, queries, prev, uv, vis, alive, ref_refine, W, H) -> None:
         """Advance the live points ``idx`` from frame t-1 to t (updates the arrays in place)."""
         c = self.cfg
-        fwd, st, _ = self._lk(pyr[t - 1], pyr[t], prev[idx])
-        back, st_b, _ = self._lk(pyr[t], pyr[t - 1], fwd, guess=prev[idx])
-        ok = st & st_b & (np.linalg.norm(back - prev[idx], axis=1) < c.fb_max_px)
+        fwd, ok = lk_fb(pyr[t - 1], pyr[t], prev[idx], c.lk_window, c.lk_levels, c.fb_max_px)
         if ref_refine:
             # Chained frame-to-frame flow drifts; a final alignment against each point's own query
             # patch (started from the chained estimate, so it converges locally) removes the drift

@@ -1,9 +1,9 @@
 """Point-to-plane ICP between two depth images of one camera (projective association).
 
-Not a pose backend (hence the underscore: the registry skips it); the sensor backend registers
-frames from tracked colour points. This is the depth-only second opinion used to audit ground-truth
-poses (``scripts/audit_tum_groundtruth.py``) and, in the tests, to tell whether a recording's ground
-truth agrees with its own depth.
+A geometric tool, not a pose backend: the sensor backend uses it only for a frame that its colour
+tracks cannot register (motion blur), the ground-truth audit (``scripts/audit_tum_groundtruth.py``)
+uses it as a depth-only second opinion on recorded poses, and the real-data tests use it to tell
+whether a recording's ground truth agrees with its own depth.
 Depth (H, W) is metres, 0 = unknown; poses are ``cam_t_from_cam_ref`` (4, 4), OpenCV axes.
 """
 
@@ -12,7 +12,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from .. import geometry as geo
+from . import geometry as geo
 
 
 def point_cloud_normals(depth: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
