@@ -44,6 +44,9 @@ class ColmapConfig:
     """Sparse points need at least this triangulation angle."""
     min_pnp_points: int = 20
     """PnP of a frame needs this many inliers."""
+    max_pnp_points: int = 1600
+    """The frames between the SfM frames are registered by PnP of at most this many static grid points
+    (an even subset of all query grids' points: with 47 grids, 15,000 points cost 7x as much for the same pose)."""
     ba_every: int = 5
     """Bundle adjustment after this many newly registered keyframes (and a global one at the end)."""
     max_point_reproj_px: float = 2.0
@@ -78,7 +81,11 @@ class ColmapConfig:
     stereo_downscale: int = 1
     """Plane sweep runs at 1/2^k resolution."""
     stereo_planes: int = 64
-    """Depth hypotheses (even in inverse depth)."""
+    """Depth hypotheses (even in inverse depth) of the reference frame's sweep."""
+    stereo_query_planes: int = 48
+    """... and of every other query frame's (its depth.png only; the grid-point depth uses the reference
+    frame's): a quarter of the sweep's cost less; on the test orbit their depth.png error is 0.54-0.62 %
+    of depth (64 planes: 0.51-0.57 %; 32: 0.60-0.75 %)."""
     stereo_window: int = 7
     """ZNCC window side at the sweep resolution, pixels."""
     stereo_min_score: float = 0.6

@@ -134,11 +134,18 @@ def build_tracks(gray: list[np.ndarray], cc) -> FeatureTracks:
 def triangulate(P: np.ndarray, xn: np.ndarray, m: np.ndarray) -> np.ndarray:
     """Batched multi-view DLT. ``P`` (T, 3, 4) normalised cameras [R|t], ``xn`` (T, N, 2) normalised
     image coordinates, ``m`` (T, N) which observations to use -> (N, 3) (NaN with < 2 views)."""
-    xn = np.nan_to_num(xn)
-    r1 = xn[..., 0, None] * P[:, None, 2] - P[:, None, 0]  # (T, N, 4)
-    r2 = xn[..., 1, None] * P[:, None, 2] - P[:, None, 1]
-    w = m.astype(np.float64)
-    A = np.einsum("tn,tni,tnj->nij", w, r1, r1) + np.einsum("tn,tni,tnj->nij", w, r2, r2)
+    # Only the used observations are gathered: with many query grids most (t, n) pairs are unused
+    # (a grid starts at its query frame), and the normal equations are summed per point by bincount.
+    N = m.shape[1]
+    ti, ni = np.nonzero(m)
+    x = np.nan_to_num(xn[ti, ni])
+    Pi = P[ti]
+    r1 = x[:, 0, None] * Pi[:, 2] - Pi[:, 0]  # (K, 4)
+    r2 = x[:, 1, None] * Pi[:, 2] - Pi[:, 1]
+    A = np.empty((N, 4, 4))
+    for i in range(4):
+        for j in range(i, 4):
+            A[:, i, j] = A[:, j, i] = np.bincount(ni, r1[:, i] * r1[:, j] + r2[:, i] * r2[:, j], minlength=N)
     _, vec = np.linalg.eigh(A)
     X = vec[:, :, 0]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -149,7 +156,7 @@ def triangulate(P: np.ndarray, xn: np.ndarray, m: np.ndarray) -> np.ndarray:
 
 def reproj_errors(Rt: np.ndarray, K: np.ndarray, X: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Pixel errors (T, N) and depths (T, N) of points ``X`` (N, 3) in cameras ``Rt`` (T, 3, 4)."""
-    pc = np.einsum("tij,nj->tni", Rt[:, :, :3], X) + Rt[:, None, :, 3]
+    pc = X @ Rt[:, :, :3].transpose(0, 2, 1) + Rt[:, None, :, 3]  # (T, N, 3); matmul, not einsum: 8x faster
     z = pc[..., 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         u = K[0, 0] * pc[..., 0] / z + K[0, 2]
@@ -165,7 +172,7 @@ def max_angle_deg(centres: np.ndarray, X: np.ndarray, m: np.ndarray) -> np.ndarr
     rays /= np.linalg.norm(rays, axis=-1, keepdims=True) + 1e-12
     first = np.argmax(m, axis=0)
     r0 = rays[first, np.arange(X.shape[0])]
-    c = np.clip(np.einsum("tni,ni->tn", rays, r0), -1, 1)
+    c = np.clip((rays * r0).sum(-1), -1, 1)
     ang = np.degrees(np.arccos(c))
     ang[~m] = 0
     return ang.max(0)

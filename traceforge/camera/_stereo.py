@@ -16,14 +16,18 @@ import cv2
 import numpy as np
 
 
+_OUTSIDE = -1000.0  # warp fill value; images are in [0, 1]
+
+
 def _box(x, r):
     return cv2.boxFilter(x, -1, (2 * r + 1, 2 * r + 1), normalize=True, borderType=cv2.BORDER_REFLECT)
 
 
 def plane_sweep(ref: np.ndarray, nbrs: list[np.ndarray], K: np.ndarray, nbr_from_ref: list[np.ndarray],
-                zmin: float, zmax: float, cc) -> tuple[np.ndarray, np.ndarray]:
+                zmin: float, zmax: float, cc, planes: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Depth (H, W) float32 of grey ``ref`` (0 = unknown) and its score, from grey neighbours with
-    poses ``nbr_from_ref`` (4x4). Works at 1/2^cc.stereo_downscale resolution."""
+    poses ``nbr_from_ref`` (4x4). Works at 1/2^cc.stereo_downscale resolution with ``planes`` depth
+    hypotheses (default ``cc.stereo_planes``)."""
     H, W = ref.shape
     s = 2.0 ** cc.stereo_downscale
     h, w = int(round(H / s)), int(round(W / s))
@@ -38,27 +42,34 @@ def plane_sweep(ref: np.ndarray, nbrs: list[np.ndarray], K: np.ndarray, nbr_from
     r = cc.stereo_window // 2
     mu_a = _box(a, r)
     var_a = np.maximum(_box(a * a, r) - mu_a * mu_a, 0)
-    D = cc.stereo_planes
+    D = cc.stereo_planes if planes is None else planes
     inv = np.linspace(1.0 / zmin, 1.0 / zmax, D)
     n = np.array([0.0, 0.0, 1.0])
-    ones = np.ones((h, w), np.float32)
-    scores = np.full((len(bs), D, h, w), -1.0, np.float32)
+    # The mean score over the neighbours per plane, and each neighbour's own best plane (running, so the
+    # (neighbours, planes, h, w) volume is never stored; ties keep the first plane, as argmax does).
+    agg = np.zeros((D, h, w), np.float32)
+    own = [(np.full((h, w), -np.inf, np.float32), np.zeros((h, w), np.int64)) for _ in bs]
     for j, (b, T) in enumerate(zip(bs, nbr_from_ref)):
         R, t = T[:3, :3], T[:3, 3]
+        best_j, arg_j = own[j]
         for i, q in enumerate(inv):
             Hm = Ks @ (R + np.outer(t, n) * q) @ Kinv  # ref pixel -> neighbour pixel
+            # One warp gives both the image and where it is defined: a bilinear tap outside the
+            # neighbour (weights are multiples of 1/32) drags the value far below 0.
             wb = cv2.warpPerspective(b, Hm, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                                     borderMode=cv2.BORDER_CONSTANT, borderValue=-1.0)
-            inside = cv2.warpPerspective(ones, Hm, (w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
-                                         borderMode=cv2.BORDER_CONSTANT, borderValue=0.0) if i % 1 == 0 else None
-            wb = np.where(inside > 0, wb, 0)
+                                     borderMode=cv2.BORDER_CONSTANT, borderValue=_OUTSIDE)
+            out = wb < 0
+            np.copyto(wb, 0, where=out)
             mu_b = _box(wb, r)
             var_b = np.maximum(_box(wb * wb, r) - mu_b * mu_b, 0)
             cov = _box(a * wb, r) - mu_a * mu_b
             z = cov / np.sqrt(var_a * var_b + 1e-8)
-            z[inside < 1] = -1.0
-            scores[j, i] = z
-    agg = scores.mean(0)
+            np.copyto(z, -1.0, where=out)
+            agg[i] += z
+            better = z > best_j
+            np.copyto(best_j, z, where=better)
+            np.copyto(arg_j, i, where=better)
+    agg /= max(len(bs), 1)
     best = np.argmax(agg, axis=0)
     yy, xx = np.mgrid[0:h, 0:w]
     sb = agg[best, yy, xx]
@@ -72,8 +83,8 @@ def plane_sweep(ref: np.ndarray, nbrs: list[np.ndarray], K: np.ndarray, nbr_from
     depth = (1.0 / q).astype(np.float32)
     # Confidence and multi-view consistency.
     agree = np.zeros((h, w), np.int32)
-    for j in range(len(bs)):
-        agree += (np.abs(np.argmax(scores[j], axis=0) - best) <= 1).astype(np.int32)
+    for _, arg_j in own:
+        agree += (np.abs(arg_j - best) <= 1).astype(np.int32)
     need = min(2, len(bs))
     valid = (sb >= cc.stereo_min_score) & (agree >= need) & (best > 0) & (best < D - 1)
     valid &= np.sqrt(var_a) >= cc.stereo_min_texture

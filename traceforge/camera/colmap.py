@@ -168,7 +168,8 @@ def _dense_at(t: int, gray, poses, good, pts, seen, K, c: ColmapConfig) -> tuple
     nb = _stereo_neighbours(P, good, np.median(zs), c, ref=t)
     if not nb:
         return np.zeros((H, W), np.float32), []
-    dense, _ = plane_sweep(gray[t], [gray[j] for j in nb], K, [P[j] for j in nb], zmin, zmax, c)
+    dense, _ = plane_sweep(gray[t], [gray[j] for j in nb], K, [P[j] for j in nb], zmin, zmax, c,
+                           planes=c.stereo_planes if t == 0 else c.stereo_query_planes)
     return dense, nb
 
 
@@ -296,7 +297,9 @@ def register_frames(tracks: Tracks, poses: np.ndarray, good: np.ndarray, K: np.n
     fin = static & np.isfinite(X_ref[:, 0])
     errs = []
     for t in np.flatnonzero(~good):
-        m = fin & tracks.vis[t] & np.isfinite(uv[t, :, 0])
+        m = np.flatnonzero(fin & tracks.vis[t] & np.isfinite(uv[t, :, 0]))
+        if len(m) > c.max_pnp_points:  # many query grids: an even subset (over grids and the image) is enough
+            m = m[np.linspace(0, len(m) - 1, c.max_pnp_points).round().astype(int)]
         pose, _, err = geo.pnp_refined(X_ref[m], uv[t, m], K, c.ransac_px * 2, c.min_pnp_points)
         if pose is not None and err <= c.max_frame_reproj_px * 2:
             poses[t] = pose
