@@ -60,8 +60,9 @@ def test_rpy_poses_with_rolling_shutter_and_depth_timing(rpy):
     assert m["n_chunks"] == 4 and s["n_3d"] == 4, [x.line() for x in scores]
     for x in scores:
         assert np.isfinite(x.rot_deg).mean() >= 0.9
-    # Measured: 0.60 deg, 1.27 cm over all frames (chunks 0.41 / 0.81 / 1.10 / 0.37 deg; 0.9 / 3.2 /
-    # 1.8 / 1.0 cm); before this work 1.32 deg, 4.0 cm with chunk 2 in 2D. Must-hold (0.8 deg,
+    # Measured: 0.58 deg, 1.28 cm over all frames (chunks 0.41 / 0.73 / 1.15 / 0.37 deg; 0.9 / 2.5 /
+    # 2.3 / 1.0 cm; with the sensor backend's own PnP loop, before geometry.pnp_refined: 0.60 deg,
+    # 1.27 cm); before this work 1.32 deg, 4.0 cm with chunk 2 in 2D. Must-hold (0.8 deg,
     # 1.5 cm) holds; the goal (0.5 deg, 1 cm) is not reached.
     assert s["rot_deg"] <= 0.7 and s["trans_m"] <= 0.015, s
     # Stillness (each valid trace point's drift at its last valid frame over its depth), measured with
