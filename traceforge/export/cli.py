@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+from .filters import add_filter_args, filters_from_args
+
 
 def cmd_foxglove(args: argparse.Namespace) -> int:
     from .foxglove import export_foxglove
@@ -16,7 +18,8 @@ def cmd_foxglove(args: argparse.Namespace) -> int:
         print(f"traceforge export foxglove: {folder} is not an output folder (no manifest.json)", file=sys.stderr)
         return 2
     try:
-        counts = export_foxglove(folder, args.output, point_stride=args.point_stride)
+        counts = export_foxglove(folder, args.output, point_stride=args.point_stride,
+                                 filters=filters_from_args(args))
     except ValueError as e:
         print(f"traceforge export foxglove: {e}", file=sys.stderr)
         return 2
@@ -31,8 +34,12 @@ def cmd_tracegen(args: argparse.Namespace) -> int:
     if not out.is_dir():
         print(f"traceforge export tracegen: {out} is not a folder", file=sys.stderr)
         return 2
-    summary = export_tracegen(out, args.output, include_2d=args.include_2d, gaps=args.gaps,
-                              depth_png=args.depth_png)
+    try:
+        summary = export_tracegen(out, args.output, include_2d=args.include_2d, gaps=args.gaps,
+                                  depth_png=args.depth_png, filters=filters_from_args(args))
+    except ValueError as e:
+        print(f"traceforge export tracegen: {e}", file=sys.stderr)
+        return 2
     n = sum(len(v["samples"]) for v in summary.values())
     eps = sum(1 for v in summary.values() if v["samples"])
     print(json.dumps({"output": str(args.output), "episodes": eps, "samples": n,
@@ -48,6 +55,7 @@ def add_commands(subparsers) -> argparse.ArgumentParser:
     f.add_argument("folder", type=Path, help="OUT/<video_id>")
     f.add_argument("-o", "--output", type=Path, required=True, help="the .mcap file to write")
     f.add_argument("--point-stride", type=int, default=2, help="depth pixels: keep every N-th in u and v")
+    add_filter_args(f)
     f.set_defaults(func=cmd_foxglove)
     t = sub.add_parser("tracegen", help="OUT -> TraceGen episode folders (one episode per video)")
     t.add_argument("out", type=Path, help="the OUT folder of `traceforge process`")
@@ -56,6 +64,7 @@ def add_commands(subparsers) -> argparse.ArgumentParser:
     t.add_argument("--gaps", choices=["hold", "neginf"], default="hold",
                    help="invalid steps before a point's last valid step: hold the previous value or -inf")
     t.add_argument("--depth-png", action="store_true", help="also write depth/<key>.png (x10000, clipped)")
+    add_filter_args(t)
     t.set_defaults(func=cmd_tracegen)
     return e
 

@@ -11,7 +11,8 @@ Messages use the official Foxglove schemas, protobuf-encoded (``foxglove-schemas
 | ``/depth/points`` | ``foxglove.PointCloud`` (x, y, z float32 + red, green, blue, alpha uint8) in ``ref_camera`` | each chunk start, when a depth PNG exists |
 | ``/traces`` | ``foxglove.SceneUpdate``: one ``SceneEntity`` (id = triplet key) of ``LINE_STRIP`` lines | every trace step of a 3D chunk |
 
-What is shown: each chunk's FIRST triplet (reference frame = the chunk's start, trace over the whole
+What is shown: each chunk's FIRST triplet (with quality filters, its first triplet they keep; a chunk
+with none is left out) (reference frame = the chunk's start, trace over the whole
 chunk). A chunk's other triplets (one per query frame) overlap it in time and each lives in its own
 reference camera, so playing them on one timeline would interleave unrelated frames; they are in the
 output folder and the archive. Only each triplet's reference frame is stored, so the image and the
@@ -100,8 +101,19 @@ def _turbo_rgba(z: np.ndarray, lo: float, hi: float) -> np.ndarray:
     return _turbo(z, lo, hi).astype(np.float64) / 255.0
 
 
-def export_foxglove(folder: Path | str, out: Path | str, point_stride: int = 2, line_thickness: float = 0.003) -> dict:
-    """Write ``out`` (.mcap) from ``folder`` (``OUT/<video_id>``); returns message counts per topic."""
+def _shown_triplet(folder: Path, keys: list[str], filters) -> tuple[str, dict] | None:
+    """The chunk's first triplet (see the module docstring) that ``filters`` keeps, with its JSON."""
+    for key in keys:
+        meta = TripletMeta.model_validate(json.loads((folder / f"{key}.json").read_text())).model_dump()
+        if filters is None or filters.check(folder, key, meta) is None:
+            return key, meta
+    return None
+
+
+def export_foxglove(folder: Path | str, out: Path | str, point_stride: int = 2, line_thickness: float = 0.003,
+                    filters=None) -> dict:
+    """Write ``out`` (.mcap) from ``folder`` (``OUT/<video_id>``); returns message counts per topic.
+    ``filters`` (:class:`~traceforge.export.filters.Filters`) picks which triplet shows each chunk."""
     from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
     from foxglove_schemas_protobuf.Color_pb2 import Color
     from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
@@ -143,8 +155,10 @@ def export_foxglove(folder: Path | str, out: Path | str, point_stride: int = 2, 
 
         prev_entity = None
         for ch in manifest["chunks"]:
-            key = ch["triplets"][0]  # the chunk's first triplet (see the module docstring)
-            meta = TripletMeta.model_validate(json.loads((folder / f"{key}.json").read_text())).model_dump()
+            picked = _shown_triplet(folder, ch["triplets"], filters)
+            if picked is None:
+                continue
+            key, meta = picked
             fps = float(meta.get("fps") or 30.0)
             t0 = _ns(meta["frames"][0] / fps)
             put(TOPICS["tf"], FrameTransform(

@@ -40,6 +40,7 @@ import cv2
 import numpy as np
 
 from ..schema import TripletMeta, read_manifest
+from .filters import Filters
 
 HORIZON = 128
 N_KPS = 400
@@ -113,9 +114,9 @@ def _write_png_rgb(path: Path, rgb_bgr: np.ndarray) -> None:
 
 
 def export_episode(folder: Path, dest: Path, include_2d: bool = False, gaps: str = "hold",
-                   depth_png: bool = False) -> dict:
-    """One video folder -> one episode folder, one sample per triplet of the manifest.
-    Returns ``{"samples": [...], "skipped": [...]}``."""
+                   depth_png: bool = False, filters: Filters | None = None) -> dict:
+    """One video folder -> one episode folder, one sample per triplet of the manifest that ``filters``
+    keeps (:mod:`traceforge.export.filters`). Returns ``{"samples": [...], "skipped": [...]}``."""
     from ..geometry import grid_points
 
     folder, dest = Path(folder), Path(dest)
@@ -132,6 +133,10 @@ def export_episode(folder: Path, dest: Path, include_2d: bool = False, gaps: str
         is3d = meta.get("mode") == "3d"
         if not is3d and not include_2d:
             skipped.append({"key": key, "why": "2d triplet (use include_2d)"})
+            continue
+        why = filters.check(folder, key, meta) if filters else None
+        if why:
+            skipped.append({"key": key, "why": f"filtered: {why}"})
             continue
         trace = np.load(folder / f"{key}.trace.npy")
         valid = np.load(folder / f"{key}.valid.npy")
@@ -172,7 +177,7 @@ def export_episode(folder: Path, dest: Path, include_2d: bool = False, gaps: str
 
 
 def export_tracegen(out_root: Path | str, dest: Path | str, include_2d: bool = False, gaps: str = "hold",
-                    depth_png: bool = False) -> dict:
+                    depth_png: bool = False, filters: Filters | None = None) -> dict:
     """Every completed ``OUT/<video_id>`` -> ``dest/<video_id>/``. Returns a summary per video.
 
     Folders without a ``done`` manifest (failed inputs, ``.partial``) are skipped; an episode with
@@ -192,7 +197,7 @@ def export_tracegen(out_root: Path | str, dest: Path | str, include_2d: bool = F
             summary[folder.name] = {"samples": [], "skipped": [], "why": f"status {status}"}
             continue
         ep = dest / folder.name
-        res = export_episode(folder, ep, include_2d=include_2d, gaps=gaps, depth_png=depth_png)
+        res = export_episode(folder, ep, include_2d=include_2d, gaps=gaps, depth_png=depth_png, filters=filters)
         if not res["samples"] and ep.exists():
             import shutil
 
