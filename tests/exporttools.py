@@ -74,5 +74,6 @@ def write_known_out(out: Path) -> list[str]:
             r = _triplet(k, q, k * 40 + 10 * q, mode, vf, conf, move)
             r.meta["video_id"] = vid
             keys.append(w.write_triplet(k, r))
-        w.publish({"video_id": vid, "source": "synthetic", "status": "done", "fps": 20.0, "version": "test"})
+        w.publish({"video_id": vid, "source": "synthetic", "status": "done", "fps": 20.0, "version": "test",
+                   "config": {"chunk": {"query_stride": 10}}})
     return keys

@@ -1,4 +1,4 @@
-"""``traceforge export foxglove|tracegen``: hook with ``add_commands(subparsers)``."""
+"""``traceforge export foxglove|tracegen|lerobot``: hook with ``add_commands(subparsers)``."""
 
 from __future__ import annotations
 
@@ -47,9 +47,25 @@ def cmd_tracegen(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_lerobot(args: argparse.Namespace) -> int:
+    from .lerobot import export_lerobot
+
+    if not Path(args.out).is_dir():
+        print(f"traceforge export lerobot: {args.out} is not a folder", file=sys.stderr)
+        return 2
+    try:
+        res = export_lerobot(args.out, args.output, repo_id=args.repo_id, instruction_style=args.instruction_style,
+                             filters=filters_from_args(args))
+    except ValueError as e:
+        print(f"traceforge export lerobot: {e}", file=sys.stderr)
+        return 2
+    print(json.dumps(res))
+    return 0
+
+
 def add_commands(subparsers) -> argparse.ArgumentParser:
     """Add ``export`` (with ``foxglove`` and ``tracegen``) to a ``add_subparsers()`` object."""
-    e = subparsers.add_parser("export", help="export outputs to other tools (Foxglove MCAP, TraceGen)")
+    e = subparsers.add_parser("export", help="export outputs to other tools (Foxglove MCAP, TraceGen, LeRobot, Rerun)")
     sub = e.add_subparsers(dest="export_command", required=True)
     f = sub.add_parser("foxglove", help="one OUT/<video_id> folder -> an MCAP file for Foxglove")
     f.add_argument("folder", type=Path, help="OUT/<video_id>")
@@ -66,6 +82,14 @@ def add_commands(subparsers) -> argparse.ArgumentParser:
     t.add_argument("--depth-png", action="store_true", help="also write depth/<key>.png (x10000, clipped)")
     add_filter_args(t)
     t.set_defaults(func=cmd_tracegen)
+    lr = sub.add_parser("lerobot", help="OUT -> a LeRobotDataset (v3.0): one episode per chunk, a frame per triplet")
+    lr.add_argument("out", type=Path, help="the OUT folder of `traceforge process`")
+    lr.add_argument("-o", "--output", type=Path, required=True, help="dataset folder to write (replaced)")
+    lr.add_argument("--repo-id", default="traceforge/export", help="the dataset's name (LeRobotDataset(repo_id, root=DIR))")
+    lr.add_argument("--instruction-style", default="imperative",
+                    help="the instruction used as each episode's task (imperative, human, natural, stepwise)")
+    add_filter_args(lr)
+    lr.set_defaults(func=cmd_lerobot)
     return e
 
 
