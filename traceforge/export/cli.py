@@ -63,8 +63,39 @@ def cmd_lerobot(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_rerun(args: argparse.Namespace) -> int:
+    from .rerun import export_rerun
+
+    folder = Path(args.folder)
+    if not (folder / "manifest.json").exists():
+        print(f"traceforge export rerun: {folder} is not an output folder (no manifest.json)", file=sys.stderr)
+        return 2
+    try:
+        counts = export_rerun(folder, args.output, filters=filters_from_args(args))
+    except ValueError as e:
+        print(f"traceforge export rerun: {e}", file=sys.stderr)
+        return 2
+    print(json.dumps({"output": str(args.output), **counts}))
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from .report import write_report
+
+    if not Path(args.out).is_dir():
+        print(f"traceforge report: {args.out} is not a folder", file=sys.stderr)
+        return 2
+    try:
+        res = write_report(args.out, args.output, filters=filters_from_args(args))
+    except ValueError as e:
+        print(f"traceforge report: {e}", file=sys.stderr)
+        return 2
+    print(json.dumps(res))
+    return 0
+
+
 def add_commands(subparsers) -> argparse.ArgumentParser:
-    """Add ``export`` (with ``foxglove`` and ``tracegen``) to a ``add_subparsers()`` object."""
+    """Add ``export`` (foxglove, tracegen, lerobot, rerun) and ``report`` to a ``add_subparsers()`` object."""
     e = subparsers.add_parser("export", help="export outputs to other tools (Foxglove MCAP, TraceGen, LeRobot, Rerun)")
     sub = e.add_subparsers(dest="export_command", required=True)
     f = sub.add_parser("foxglove", help="one OUT/<video_id> folder -> an MCAP file for Foxglove")
@@ -90,6 +121,17 @@ def add_commands(subparsers) -> argparse.ArgumentParser:
                     help="the instruction used as each episode's task (imperative, human, natural, stepwise)")
     add_filter_args(lr)
     lr.set_defaults(func=cmd_lerobot)
+    r = sub.add_parser("rerun", help="one OUT/<video_id> folder -> a Rerun recording (.rrd)")
+    r.add_argument("folder", type=Path, help="OUT/<video_id>")
+    r.add_argument("-o", "--output", type=Path, required=True, help="the .rrd file to write")
+    add_filter_args(r)
+    r.set_defaults(func=cmd_rerun)
+    rep = subparsers.add_parser("report", help="OUT -> one self-contained HTML page (+ JSON) on the dataset's quality")
+    rep.add_argument("out", type=Path, help="the OUT folder of `traceforge process`")
+    rep.add_argument("-o", "--output", type=Path, default=None, help="the HTML file (default OUT/report.html); "
+                     "the figures' numbers go beside it as <name>.json")
+    add_filter_args(rep)
+    rep.set_defaults(func=cmd_report)
     return e
 
 
