@@ -5,7 +5,7 @@ from __future__ import annotations
 import re
 
 from fastapi import APIRouter, Depends, HTTPException, Path, Request
-from fastapi.responses import FileResponse, Response
+from fastapi.responses import FileResponse, HTMLResponse, Response
 
 from workers.jobs import SUCCEEDED, Job
 from workers.layout import read_manifest
@@ -94,6 +94,27 @@ def triplet_file(request: Request, job_id: str, key: str = Path(max_length=96), 
     if key not in keys:  # only keys the manifest names: never a path built from the request
         raise HTTPException(404, f"job has no triplet {key!r} ({len(keys)} triplet(s); see its manifest)")
     return _serve(request, paths.video_dir(job.video_id), key, file, f"triplet {key}")
+
+
+@router.get("/jobs/{job_id}/report", response_class=HTMLResponse,
+            summary="the dataset report of the job's output (`traceforge report`): one self-contained HTML page",
+            responses={200: {"content": {"text/html": {}}}, 409: {"description": "not succeeded yet"},
+                       503: {"description": "the report extra (matplotlib) is not installed"}})
+def report(request: Request, job_id: str, owner: str = Depends(current_owner)) -> Response:
+    job = _succeeded(request, job_id, owner)
+    folder = job_paths(request, job_id).video_dir(job.video_id)
+    if not (folder / "manifest.json").is_file():
+        raise HTTPException(410, "the job's output is missing from storage")
+    try:
+        import matplotlib  # noqa: F401  (the page's figures)
+    except ImportError:
+        raise HTTPException(503, "the report needs matplotlib: pip install 'traceforge[report]'") from None
+    from traceforge.export.report import collect
+    from traceforge.export.report_html import render
+
+    # Links go to this API's triplet files (they need the same bearer token as this page).
+    data = collect(folder, link=lambda vid, key, fld: f"/v1/jobs/{job_id}/triplets/{key}/{fld}")
+    return HTMLResponse(render(data, title=f"TraceForge report: job {job_id} ({job.video_id})"))
 
 
 def _check_name(file: str) -> None:

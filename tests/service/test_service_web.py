@@ -79,6 +79,7 @@ def browser(tmp_path):
               "--no-first-run", "--disable-extensions", "--disable-background-networking",
               f"--user-data-dir={tmp_path / 'chromium-profile'}"):
         opts.add_argument(a)
+    opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})  # console messages, for get_log("browser")
     downloads = tmp_path / "downloads"
     downloads.mkdir()
     opts.add_experimental_option("prefs", {"download.default_directory": str(downloads),
