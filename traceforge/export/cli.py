@@ -1,4 +1,4 @@
-"""``traceforge export foxglove|tracegen|lerobot``: hook with ``add_commands(subparsers)``."""
+"""``traceforge export foxglove|tracegen|lerobot|rerun`` and ``traceforge report``: hook with ``add_commands(subparsers)``."""
 
 from __future__ import annotations
 
@@ -13,85 +13,65 @@ from .filters import add_filter_args, filters_from_args
 def cmd_foxglove(args: argparse.Namespace) -> int:
     from .foxglove import export_foxglove
 
-    folder = Path(args.folder)
-    if not (folder / "manifest.json").exists():
-        print(f"traceforge export foxglove: {folder} is not an output folder (no manifest.json)", file=sys.stderr)
-        return 2
-    try:
-        counts = export_foxglove(folder, args.output, point_stride=args.point_stride,
-                                 filters=filters_from_args(args))
-    except ValueError as e:
-        print(f"traceforge export foxglove: {e}", file=sys.stderr)
-        return 2
-    print(json.dumps({"output": str(args.output), "messages": counts}))
-    return 0
+    return _run("traceforge export foxglove", args.folder, lambda: {"output": str(args.output), "messages":
+                export_foxglove(args.folder, args.output, point_stride=args.point_stride,
+                                filters=filters_from_args(args))}, output_folder=True)
 
 
 def cmd_tracegen(args: argparse.Namespace) -> int:
     from .tracegen import export_tracegen
 
-    out = Path(args.out)
-    if not out.is_dir():
-        print(f"traceforge export tracegen: {out} is not a folder", file=sys.stderr)
-        return 2
-    try:
-        summary = export_tracegen(out, args.output, include_2d=args.include_2d, gaps=args.gaps,
+    def call() -> dict:
+        summary = export_tracegen(args.out, args.output, include_2d=args.include_2d, gaps=args.gaps,
                                   depth_png=args.depth_png, filters=filters_from_args(args))
-    except ValueError as e:
-        print(f"traceforge export tracegen: {e}", file=sys.stderr)
-        return 2
-    n = sum(len(v["samples"]) for v in summary.values())
-    eps = sum(1 for v in summary.values() if v["samples"])
-    print(json.dumps({"output": str(args.output), "episodes": eps, "samples": n,
-                      "skipped": {k: v["skipped"] for k, v in summary.items() if v["skipped"]}}))
-    return 0
+        return {"output": str(args.output), "episodes": sum(1 for v in summary.values() if v["samples"]),
+                "samples": sum(len(v["samples"]) for v in summary.values()),
+                "skipped": {k: v["skipped"] for k, v in summary.items() if v["skipped"]}}
+
+    return _run("traceforge export tracegen", args.out, call)
+
+
+def _run(cmd: str, path: Path, call, output_folder: bool = False) -> int:
+    """Check the input (a folder, or with ``output_folder`` one ``OUT/<video_id>``), run ``call()``,
+    print its result as JSON; a bad input or a ValueError is one line on stderr and exit status 2."""
+    path = Path(path)
+    if output_folder and not (path / "manifest.json").exists():
+        why = f"{path} is not an output folder (no manifest.json)"
+    elif not path.is_dir():
+        why = f"{path} is not a folder"
+    else:
+        try:
+            res = call()
+        except ValueError as e:
+            why = str(e)
+        else:
+            print(json.dumps(res))
+            return 0
+    print(f"{cmd}: {why}", file=sys.stderr)
+    return 2
 
 
 def cmd_lerobot(args: argparse.Namespace) -> int:
     from .lerobot import export_lerobot
 
-    if not Path(args.out).is_dir():
-        print(f"traceforge export lerobot: {args.out} is not a folder", file=sys.stderr)
-        return 2
-    try:
-        res = export_lerobot(args.out, args.output, repo_id=args.repo_id, instruction_style=args.instruction_style,
-                             filters=filters_from_args(args))
-    except ValueError as e:
-        print(f"traceforge export lerobot: {e}", file=sys.stderr)
-        return 2
-    print(json.dumps(res))
-    return 0
+    return _run("traceforge export lerobot", args.out, lambda: export_lerobot(
+        args.out, args.output, repo_id=args.repo_id, instruction_style=args.instruction_style,
+        filters=filters_from_args(args)))
 
 
 def cmd_rerun(args: argparse.Namespace) -> int:
     from .rerun import export_rerun
 
-    folder = Path(args.folder)
-    if not (folder / "manifest.json").exists():
-        print(f"traceforge export rerun: {folder} is not an output folder (no manifest.json)", file=sys.stderr)
-        return 2
-    try:
-        counts = export_rerun(folder, args.output, filters=filters_from_args(args))
-    except ValueError as e:
-        print(f"traceforge export rerun: {e}", file=sys.stderr)
-        return 2
-    print(json.dumps({"output": str(args.output), **counts}))
-    return 0
+    return _run("traceforge export rerun", args.folder, lambda: {
+        "output": str(args.output), **export_rerun(args.folder, args.output, filters=filters_from_args(args))},
+        output_folder=True)
 
 
 def cmd_report(args: argparse.Namespace) -> int:
     from .report import write_report
 
-    if not Path(args.out).is_dir():
-        print(f"traceforge report: {args.out} is not a folder", file=sys.stderr)
-        return 2
-    try:
-        res = write_report(args.out, args.output, filters=filters_from_args(args))
-    except ValueError as e:
-        print(f"traceforge report: {e}", file=sys.stderr)
-        return 2
-    print(json.dumps(res))
-    return 0
+    return _run("traceforge report", args.out, lambda: write_report(args.out, args.output,
+                                                                    filters=filters_from_args(args)))
 
 
 def add_commands(subparsers) -> argparse.ArgumentParser:
