@@ -8,9 +8,9 @@ import re
 import pytest
 
 from traceforge.export.cli import main as export_main
-from traceforge.export.report import collect, reason_kind
+from traceforge.export.report import collect, gallery_sample, reason_kind
 
-from exporttools import SPEC, write_known_out
+from exporttools import write_known_out
 
 pytest.importorskip("matplotlib", reason="the report extra (matplotlib) is not installed")
 
@@ -41,7 +41,21 @@ def test_numbers(known):
     src = {r["video_id"]: r for r in d["per_source"]}
     assert (src["vid_a"]["n_3d"], src["vid_b"]["n_2d"]) == (4, 2)
     assert src["vid_a"]["visible_frac"] == pytest.approx((1 + 0.5 + 1 + 1) / 4, abs=1e-4)
-    assert [g["key"] for g in d["gallery"]] == keys[: len(SPEC)]
+    # every video's triplets spread evenly, the videos taken in turn
+    assert [g["key"] for g in d["gallery"]] == [keys[0], keys[4], keys[1], keys[5], keys[2], keys[3]]
+
+
+def test_gallery_sample_spreads_over_videos():
+    from types import SimpleNamespace
+    from pathlib import Path
+
+    ts = [SimpleNamespace(folder=Path(v), i=i) for v, n in (("a", 30), ("b", 2), ("c", 10)) for i in range(n)]
+    got = [(t.folder.name, t.i) for t in gallery_sample(ts, 12)]
+    assert len(got) == 12 and got[:3] == [("a", 0), ("b", 0), ("c", 0)]
+    # b can use 2 of its 4 slots; the other 2 go to a and c (5 each), spread over each video
+    assert [i for v, i in got if v == "b"] == [0, 1]
+    assert [i for v, i in got if v == "a"] == [0, 7, 14, 22, 29]
+    assert [i for v, i in got if v == "c"] == [0, 2, 4, 7, 9]
 
 
 def test_reason_kinds_count_together():

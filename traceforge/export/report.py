@@ -51,6 +51,20 @@ def _hist(values: list[float], lo: float | None = None, hi: float | None = None)
             "mean": round(float(v.mean()), 6), "median": round(float(np.median(v)), 6)}
 
 
+def gallery_sample(triplets: list, n: int = GALLERY) -> list:
+    """Up to ``n`` triplets: the slots shared out among the videos (what a short video cannot use goes
+    to the others), each video's picks spread evenly over it, the videos taken in turn."""
+    by_video: dict = {}
+    for t in triplets:
+        by_video.setdefault(t.folder.name, []).append(t)
+    share, left = {}, n
+    for j, (vid, ts) in enumerate(sorted(by_video.items(), key=lambda kv: len(kv[1]))):
+        share[vid] = min(len(ts), left // (len(by_video) - j))
+        left -= share[vid]
+    picks = [[ts[int(i)] for i in np.linspace(0, len(ts) - 1, share[vid]).round()] for vid, ts in by_video.items()]
+    return [p[i] for i in range(max(share.values(), default=0)) for p in picks if i < len(p)]
+
+
 def collect(out_root: Path | str, filters: Filters | None = None,
             link: Callable[[str, str, str], str] | None = None) -> dict:
     """The report's numbers. ``link(video_id, key, field)`` gives the href of a triplet's file
@@ -88,9 +102,8 @@ def collect(out_root: Path | str, filters: Filters | None = None,
     for f in dict.fromkeys(rules):
         k = sum(f.rejects(t.mode, t.stats) is None for t in triplets)
         kept.append({"filter": _label(f), "kept": k, "of": n, "frac": round(k / n, 4) if n else None})
-    step = max(1, len(triplets) // GALLERY)
     gallery = []
-    for t in triplets[::step][:GALLERY]:
+    for t in gallery_sample(triplets):
         vid = t.folder.name
         first = next(c["triplets"][0] for c in done[vid]["chunks"] if c["chunk"] == t.meta["chunk"])
         extras = [f for f in ("trace3d.png", "preview.gif") if (t.folder / f"{first}.{f}").exists()]
