@@ -63,7 +63,7 @@ def fig_split(split: dict) -> str:
 
 
 def fig_reasons(reasons: dict) -> str:
-    fig, ax = _fig(6.5, 0.6 + 0.35 * max(1, len(reasons)))
+    fig, ax = _fig(6.5, max(2.8, 0.6 + 0.35 * len(reasons)))
     if reasons:
         labels = [r if len(r) < 70 else r[:67] + "..." for r in reasons]
         ax.barh(np.arange(len(reasons)), list(reasons.values()), color="#e07b39")
@@ -115,6 +115,10 @@ def _table(rows: list[dict], cols: list[str]) -> str:
     return f"<table><tr>{head}</tr>{body}</table>"
 
 
+def _n(k: int, word: str) -> str:
+    return f"{k} {word}" + ("" if k == 1 else "s")
+
+
 def render(data: dict, title: str = "TraceForge report") -> str:
     e = html.escape
     v, s = data["videos"], data["split"]
@@ -131,8 +135,8 @@ def render(data: dict, title: str = "TraceForge report") -> str:
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>{e(title)}</title><style>{CSS}</style></head><body>
 <h1>{e(title)}</h1>
-<p><span class="num">{v['total']} videos</span><span class="num">{data['chunks']} chunks</span>
-<span class="num">{data['triplets']} triplets</span> ({v['done']} done, {v['failed']} failed; {e(frac)},
+<p><span class="num">{_n(v['total'], 'video')}</span><span class="num">{_n(data['chunks'], 'chunk')}</span>
+<span class="num">{_n(data['triplets'], 'triplet')}</span> ({v['done']} done, {v['failed']} failed; {e(frac)},
 the paper reports about 80 / 20)</p>
 <h2>3D / 2D split and why triplets are 2D</h2>
 <div class="figs">{''.join(f'<img id="fig-{k}" alt="{k}" src="{u}">' for k, u in figs)}</div>
