@@ -114,3 +114,7 @@ def test_errors(exported, tmp_path, capsys):
     assert "the filters kept none" in capsys.readouterr().err
     assert export_main(["export", "lerobot", str(tmp_path / "nope"), "-o", str(tmp_path / "x")]) == 2
     assert "is not a folder" in capsys.readouterr().err
+    # a non-empty folder that is not an earlier export is never replaced
+    assert export_main(["export", "lerobot", str(out), "-o", str(out)]) == 2
+    assert "is not a LeRobot dataset" in capsys.readouterr().err and (out / "vid_a" / "manifest.json").is_file()
+    assert export_main(["export", "lerobot", str(out), "-o", str(dest)]) == 0  # an earlier export is replaced

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import sys
 from pathlib import Path
 
 import httpx
@@ -14,7 +13,6 @@ from svc_helpers import REPO
 from test_service_web import browser  # noqa: F401  (the headless Chromium fixture)
 
 pytest.importorskip("matplotlib", reason="the report extra (matplotlib) is not installed")
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 ARTIFACTS = REPO / "artifacts" / "report"
 
 

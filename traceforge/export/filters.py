@@ -20,7 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
 
@@ -178,7 +178,3 @@ def add_filter_args(p: argparse.ArgumentParser) -> None:
 def filters_from_args(args: argparse.Namespace) -> Filters:
     return Filters(mode=args.mode, min_visible=args.min_visible, min_conf=args.min_conf,
                    min_arc_length=args.min_arc_length)
-
-
-def describe(filters: Filters) -> dict:
-    return asdict(filters)

@@ -9,6 +9,9 @@ frame's own time from the chunk start. Layout (field by field in ``docs/exports.
     DIR/meta/episodes/chunk-000/file-000.parquet   one row per episode (+ TraceForge's columns)
     DIR/data/chunk-000/file-NNN.parquet        one row per frame (a new file past ~100 MB, at an episode end)
 
+``DIR`` is replaced when it holds an earlier export (``meta/info.json``); any other non-empty folder
+is refused.
+
 Files are written with Hugging Face ``datasets`` (the library LeRobot itself reads them with), so the
 parquet schemas carry the same feature types LeRobot declares (``Image``, ``Array2D``, ``Array3D``).
 """
@@ -140,7 +143,9 @@ def export_lerobot(out_root: Path | str, dest: Path | str, repo_id: str = "trace
     (W, H), fps = sizes.pop(), dataset_fps(episodes)
     feats = features(W, H)
     hf = hf_features(feats)
-    if dest.exists():
+    if dest.exists() and any(dest.iterdir()):
+        if not (dest / "meta" / "info.json").is_file():  # never wipe a folder that is not an earlier export
+            raise ValueError(f"{dest} exists and is not a LeRobot dataset; give a new or empty folder")
         shutil.rmtree(dest)
     tasks: dict[str, int] = {}
     rows, ep_rows, index, file_index, nbytes = [], [], 0, 0, 0
