@@ -102,7 +102,7 @@ def dataset_fps(episodes: list[list[Triplet]]) -> float:
     fps = set(seen.values())
     if len(fps) > 1:
         raise ValueError("the videos have different fps / query stride (" + ", ".join(
-            f"{f.name}: {v:g}" for f, v in seen.items()) + "); export them separately (one fps per dataset)")
+            f"{f.name}: {v:g}" for f, v in seen.items()) + "); export them separately (OUT/<video_id> is accepted too)")
     return fps.pop()
 
 
@@ -118,12 +118,24 @@ def _frame(t: Triplet) -> dict:
             "trace_valid": np.load(t.path("valid.npy")).astype(bool), "ref_frame": int(t.meta["ref_frame"])}
 
 
+def _to_parquet(ds, path: Path) -> None:
+    """``ds.to_parquet`` without its progress bar (library code does not write to the terminal)."""
+    import datasets
+
+    was = datasets.is_progress_bar_enabled()
+    datasets.disable_progress_bars()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        ds.to_parquet(str(path))
+    finally:
+        if was:
+            datasets.enable_progress_bars()
+
+
 def _write(rows: list[dict], feats, path: Path) -> None:
     import datasets
 
-    cols = {k: [r[k] for r in rows] for k in feats}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    datasets.Dataset.from_dict(cols, features=feats).to_parquet(str(path))
+    _to_parquet(datasets.Dataset.from_dict({k: [r[k] for r in rows] for k in feats}, features=feats), path)
 
 
 def export_lerobot(out_root: Path | str, dest: Path | str, repo_id: str = "traceforge/export",
@@ -139,7 +151,7 @@ def export_lerobot(out_root: Path | str, dest: Path | str, repo_id: str = "trace
     sizes = {tuple(ep[0].meta["image_size"]) for ep in episodes}
     if len(sizes) > 1:
         raise ValueError(f"{out_root}: frames of several sizes {sorted(sizes)}; LeRobot features have one shape "
-                         "(export each size separately)")
+                         "(export each size separately: OUT/<video_id> is accepted too)")
     (W, H), fps = sizes.pop(), dataset_fps(episodes)
     feats = features(W, H)
     hf = hf_features(feats)
@@ -170,8 +182,7 @@ def export_lerobot(out_root: Path | str, dest: Path | str, repo_id: str = "trace
                                                      file_index=file_index % CHUNKS_SIZE))
             rows, file_index, nbytes = [], file_index + 1, 0
     meta = dest / "meta"
-    (meta / "episodes/chunk-000").mkdir(parents=True, exist_ok=True)
-    datasets.Dataset.from_list(ep_rows).to_parquet(str(meta / "episodes/chunk-000/file-000.parquet"))
+    _to_parquet(datasets.Dataset.from_list(ep_rows), meta / "episodes/chunk-000/file-000.parquet")
     pd.DataFrame({"task_index": list(tasks.values())}, index=pd.Index(list(tasks), name="task")).to_parquet(
         meta / "tasks.parquet")
     info = {"codebase_version": CODEBASE_VERSION, "robot_type": None, "total_episodes": len(episodes),
