@@ -1,4 +1,4 @@
-"""Result routes: the job's archive (one WebDataset tar, HTTP Range), its manifest, single triplet files."""
+"""Result routes: the job's archive (one WebDataset tar, HTTP Range), manifest, triplet files and report."""
 
 from __future__ import annotations
 
