@@ -1,4 +1,4 @@
-"""``traceforge export foxglove|tracegen``: hook with ``add_commands(subparsers)``."""
+"""``traceforge export foxglove|tracegen|lerobot|rerun`` and ``traceforge report``: hook with ``add_commands(subparsers)``."""
 
 from __future__ import annotations
 
@@ -7,47 +7,82 @@ import json
 import sys
 from pathlib import Path
 
+from .filters import add_filter_args, filters_from_args
+
 
 def cmd_foxglove(args: argparse.Namespace) -> int:
     from .foxglove import export_foxglove
 
-    folder = Path(args.folder)
-    if not (folder / "manifest.json").exists():
-        print(f"traceforge export foxglove: {folder} is not an output folder (no manifest.json)", file=sys.stderr)
-        return 2
-    try:
-        counts = export_foxglove(folder, args.output, point_stride=args.point_stride)
-    except ValueError as e:
-        print(f"traceforge export foxglove: {e}", file=sys.stderr)
-        return 2
-    print(json.dumps({"output": str(args.output), "messages": counts}))
-    return 0
+    return _run("traceforge export foxglove", args.folder, lambda: {"output": str(args.output), "messages":
+                export_foxglove(args.folder, args.output, point_stride=args.point_stride,
+                                filters=filters_from_args(args))}, output_folder=True)
 
 
 def cmd_tracegen(args: argparse.Namespace) -> int:
     from .tracegen import export_tracegen
 
-    out = Path(args.out)
-    if not out.is_dir():
-        print(f"traceforge export tracegen: {out} is not a folder", file=sys.stderr)
-        return 2
-    summary = export_tracegen(out, args.output, include_2d=args.include_2d, gaps=args.gaps,
-                              depth_png=args.depth_png)
-    n = sum(len(v["samples"]) for v in summary.values())
-    eps = sum(1 for v in summary.values() if v["samples"])
-    print(json.dumps({"output": str(args.output), "episodes": eps, "samples": n,
-                      "skipped": {k: v["skipped"] for k, v in summary.items() if v["skipped"]}}))
-    return 0
+    def call() -> dict:
+        summary = export_tracegen(args.out, args.output, include_2d=args.include_2d, gaps=args.gaps,
+                                  depth_png=args.depth_png, filters=filters_from_args(args))
+        return {"output": str(args.output), "episodes": sum(1 for v in summary.values() if v["samples"]),
+                "samples": sum(len(v["samples"]) for v in summary.values()),
+                "skipped": {k: v["skipped"] for k, v in summary.items() if v["skipped"]}}
+
+    return _run("traceforge export tracegen", args.out, call)
+
+
+def _run(cmd: str, path: Path, call, output_folder: bool = False) -> int:
+    """Check the input (a folder, or with ``output_folder`` one ``OUT/<video_id>``), run ``call()``,
+    print its result as JSON; a bad input or a ValueError is one line on stderr and exit status 2."""
+    path = Path(path)
+    if output_folder and not (path / "manifest.json").exists():
+        why = f"{path} is not an output folder (no manifest.json)"
+    elif not path.is_dir():
+        why = f"{path} is not a folder"
+    else:
+        try:
+            res = call()
+        except ValueError as e:
+            why = str(e)
+        else:
+            print(json.dumps(res))
+            return 0
+    print(f"{cmd}: {why}", file=sys.stderr)
+    return 2
+
+
+def cmd_lerobot(args: argparse.Namespace) -> int:
+    from .lerobot import export_lerobot
+
+    return _run("traceforge export lerobot", args.out, lambda: export_lerobot(
+        args.out, args.output, repo_id=args.repo_id, instruction_style=args.instruction_style,
+        filters=filters_from_args(args)))
+
+
+def cmd_rerun(args: argparse.Namespace) -> int:
+    from .rerun import export_rerun
+
+    return _run("traceforge export rerun", args.folder, lambda: {
+        "output": str(args.output), **export_rerun(args.folder, args.output, filters=filters_from_args(args))},
+        output_folder=True)
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from .report import write_report
+
+    return _run("traceforge report", args.out, lambda: write_report(args.out, args.output,
+                                                                    filters=filters_from_args(args)))
 
 
 def add_commands(subparsers) -> argparse.ArgumentParser:
-    """Add ``export`` (with ``foxglove`` and ``tracegen``) to a ``add_subparsers()`` object."""
-    e = subparsers.add_parser("export", help="export outputs to other tools (Foxglove MCAP, TraceGen)")
+    """Add ``export`` (foxglove, tracegen, lerobot, rerun) and ``report`` to a ``add_subparsers()`` object."""
+    e = subparsers.add_parser("export", help="export outputs to other tools (Foxglove MCAP, TraceGen, LeRobot, Rerun)")
     sub = e.add_subparsers(dest="export_command", required=True)
     f = sub.add_parser("foxglove", help="one OUT/<video_id> folder -> an MCAP file for Foxglove")
     f.add_argument("folder", type=Path, help="OUT/<video_id>")
     f.add_argument("-o", "--output", type=Path, required=True, help="the .mcap file to write")
     f.add_argument("--point-stride", type=int, default=2, help="depth pixels: keep every N-th in u and v")
+    add_filter_args(f)
     f.set_defaults(func=cmd_foxglove)
     t = sub.add_parser("tracegen", help="OUT -> TraceGen episode folders (one episode per video)")
     t.add_argument("out", type=Path, help="the OUT folder of `traceforge process`")
@@ -56,7 +91,27 @@ def add_commands(subparsers) -> argparse.ArgumentParser:
     t.add_argument("--gaps", choices=["hold", "neginf"], default="hold",
                    help="invalid steps before a point's last valid step: hold the previous value or -inf")
     t.add_argument("--depth-png", action="store_true", help="also write depth/<key>.png (x10000, clipped)")
+    add_filter_args(t)
     t.set_defaults(func=cmd_tracegen)
+    lr = sub.add_parser("lerobot", help="OUT -> a LeRobotDataset (v3.0): one episode per chunk, a frame per triplet")
+    lr.add_argument("out", type=Path, help="the OUT folder of `traceforge process`")
+    lr.add_argument("-o", "--output", type=Path, required=True, help="dataset folder to write (replaced)")
+    lr.add_argument("--repo-id", default="traceforge/export", help="the dataset's name (LeRobotDataset(repo_id, root=DIR))")
+    lr.add_argument("--instruction-style", default="imperative",
+                    help="the instruction used as each episode's task (imperative, human, natural, stepwise)")
+    add_filter_args(lr)
+    lr.set_defaults(func=cmd_lerobot)
+    r = sub.add_parser("rerun", help="one OUT/<video_id> folder -> a Rerun recording (.rrd)")
+    r.add_argument("folder", type=Path, help="OUT/<video_id>")
+    r.add_argument("-o", "--output", type=Path, required=True, help="the .rrd file to write")
+    add_filter_args(r)
+    r.set_defaults(func=cmd_rerun)
+    rep = subparsers.add_parser("report", help="OUT -> one self-contained HTML page (+ JSON) on the dataset's quality")
+    rep.add_argument("out", type=Path, help="the OUT folder of `traceforge process`")
+    rep.add_argument("-o", "--output", type=Path, default=None, help="the HTML file (default OUT/report.html); "
+                     "the figures' numbers go beside it as <name>.json")
+    add_filter_args(rep)
+    rep.set_defaults(func=cmd_report)
     return e
 
 
