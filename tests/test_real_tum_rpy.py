@@ -66,9 +66,9 @@ def test_rpy_poses_with_rolling_shutter_and_depth_timing(rpy):
     # 1.5 cm) holds; the goal (0.5 deg, 1 cm) is not reached.
     assert s["rot_deg"] <= 0.7 and s["trans_m"] <= 0.015, s
     # Stillness (each valid trace point's drift at its last valid frame over its depth), measured with
-    # the default trace tracker, flowlk (motion layers): medians 2.1 / 3.0 / 2.5 / 1.8 %, 90th
-    # percentiles 4.8 / 9.5 / 7.8 / 8.2 %. Without the depth-continuity check (camera.
-    # depth_continuity_tol = 0) 2.1 / 3.7 / 2.7 / 2.0 % and 4.8 / 10.7 / 11.4 / 9.2 %: a track a pixel
+    # the default trace tracker, flowlk (motion layers): medians 2.1 / 2.9 / 2.7 / 1.8 %, 90th
+    # percentiles 4.8 / 9.6 / 8.0 / 8.2 %. Without the depth-continuity check (camera.
+    # depth_continuity_tol = 0) worst chunk 3.7 % and 11.2 %: a track a pixel
     # off near a depth edge reads the surface behind it. With the lk tracker it was 1.44 / 1.54 / 1.14 /
     # 0.66 % and 3.8 / 5.0 / 5.3 / 2.0 % (before this work 1.87 / 2.75 / - / 0.62 % and 6.0 / 7.9 / - /
     # 2.4 %). The must-hold (1% / 4%) is NOT reached, by either. The drift comes from the tracks, not
