@@ -151,8 +151,10 @@ def encode_gif(frames: np.ndarray, fps: float, max_width: int = GIF_MAX_WIDTH,
     return buf.getvalue()
 
 
-def _trace_xyz(trace: np.ndarray, valid: np.ndarray, K) -> np.ndarray:
-    """(N, S, 3) camera points of a 3D trace; NaN where invalid or Z unknown."""
+def trace_xyz(trace: np.ndarray, valid: np.ndarray, K) -> np.ndarray:
+    """(N, S, 3) metres in the reference camera of a 3D trace; NaN where invalid or Z unknown.
+
+    Shared by the 3D preview and the Foxglove export (one lift of a trace)."""
     from .geometry import lift
 
     tr = np.asarray(trace, np.float64)
@@ -174,7 +176,7 @@ def render_trace3d(trace: np.ndarray, valid: np.ndarray, meta: dict, ref_rgb: np
     trace = np.asarray(trace, np.float64)
     n = trace.shape[0]
     if meta.get("mode") == "3d" and meta.get("K") is not None:
-        xyz = _trace_xyz(trace, valid, meta["K"])
+        xyz = trace_xyz(trace, valid, meta["K"])
         ok = np.all(np.isfinite(xyz), -1)
         img = np.full((Hc, Wc, 3), 255, np.uint8)
         if ok.any():

@@ -67,16 +67,6 @@ def step_times_ns(meta: dict, n_steps: int) -> list[int]:
     return [_ns(a / fps + i * dt) for i in range(n_steps)]
 
 
-def trace_xyz(trace: np.ndarray, valid: np.ndarray, K) -> np.ndarray:
-    """(N, S, 3) metres in the reference camera; NaN where invalid or Z unknown."""
-    from ..geometry import lift
-
-    tr = np.asarray(trace, np.float64)
-    xyz = lift(tr[..., :2], tr[..., 2], np.asarray(K, np.float64))
-    xyz[~(np.asarray(valid, bool) & np.all(np.isfinite(xyz), -1))] = np.nan
-    return xyz
-
-
 def depth_points(depth_mm: np.ndarray, rgb: np.ndarray | None, K, stride: int = 2) -> tuple[np.ndarray, np.ndarray]:
     """Back-project every ``stride``-th pixel with depth > 0: (M, 3) float32 metres, (M, 3) uint8 RGB."""
     from ..geometry import lift
@@ -183,12 +173,12 @@ def export_foxglove(folder: Path | str, out: Path | str, point_stride: int = 2, 
                 continue
             trace = np.load(folder / f"{key}.trace.npy")
             valid = np.load(folder / f"{key}.valid.npy")
+            from ..preview import depth_range, trace_xyz
+
             xyz = trace_xyz(trace, valid, K)
             ok = np.all(np.isfinite(xyz), -1)
             if not ok.any():
                 continue
-            from ..preview import depth_range
-
             lo, hi = depth_range(xyz[..., 2][ok])
             rgba = _turbo_rgba(xyz[..., 2].ravel(), lo, hi).reshape(xyz.shape[0], xyz.shape[1], 3)
             times = step_times_ns(meta, xyz.shape[1])
