@@ -8,7 +8,7 @@ from fastapi import APIRouter, Depends, HTTPException, Path, Request
 from fastapi.responses import FileResponse, Response
 
 from workers.jobs import SUCCEEDED, Job
-from workers.layout import read_manifest
+from traceforge.schema import MANIFEST, read_manifest
 
 from .deps import current_owner, job_paths, owned_job
 from .filesend import send_file
@@ -59,7 +59,7 @@ def archive(request: Request, job_id: str, owner: str = Depends(current_owner)) 
             openapi_extra=_FILE_HEADERS)
 def manifest(request: Request, job_id: str, owner: str = Depends(current_owner)) -> Response:
     job = _succeeded(request, job_id, owner)
-    path = job_paths(request, job_id).video_dir(job.video_id) / "manifest.json"
+    path = job_paths(request, job_id).video_dir(job.video_id) / MANIFEST
     if not path.is_file():
         raise HTTPException(410, "the job's manifest is missing from storage")
     return send_file(request, path, "application/json")
@@ -74,7 +74,7 @@ def chunk_file(request: Request, job_id: str, k: int = Path(ge=0, le=10_000_000)
     _check_name(file)
     job = _succeeded(request, job_id, owner)
     paths = job_paths(request, job_id)
-    m = read_manifest(paths, job.video_id)
+    m = read_manifest(paths.video_dir(job.video_id))
     chunks = (m or {}).get("chunks", [])
     if k >= len(chunks):
         raise HTTPException(404, f"job has {len(chunks)} chunk(s); no chunk {k}")
@@ -89,7 +89,7 @@ def triplet_file(request: Request, job_id: str, key: str = Path(max_length=96), 
     _check_name(file)
     job = _succeeded(request, job_id, owner)
     paths = job_paths(request, job_id)
-    m = read_manifest(paths, job.video_id)
+    m = read_manifest(paths.video_dir(job.video_id))
     keys = {t["key"] for t in (m or {}).get("triplets", [])}
     if key not in keys:  # only keys the manifest names: never a path built from the request
         raise HTTPException(404, f"job has no triplet {key!r} ({len(keys)} triplet(s); see its manifest)")

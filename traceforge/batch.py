@@ -17,7 +17,8 @@ from .errors import is_setup_error
 from .io import discover
 from .io.errors import InputError
 from .pipeline import process_input
-from .store import VideoWriter, assign_ids, clean_partials, read_manifest
+from .schema import read_manifest
+from .store import VideoWriter, assign_ids, clean_partials
 
 log = logging.getLogger(__name__)
 

@@ -2,7 +2,9 @@
 
 Light on purpose: it imports neither numpy nor cv2, so the API process validates with the same models
 the pipeline writes through. See README.md's "Storage contract" section. The job options a service
-upload accepts are in :mod:`traceforge.schema_options` (equally light).
+upload accepts are in :mod:`traceforge.schema_options` (equally light); the sidecar models below are
+the one definition of what a sidecar may say, used by :mod:`traceforge.io.sidecar` for a user's file
+and by the job options for an upload.
 """
 
 from __future__ import annotations
@@ -10,9 +12,9 @@ from __future__ import annotations
 import json
 import re
 from pathlib import Path
-from typing import Any, Literal, Optional
+from typing import Annotated, Any, Literal, Optional
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, Strict, StrictInt, StrictStr, field_validator, model_validator
 
 CONTRACT_VERSION = 2
 MANIFEST = "manifest.json"
@@ -121,3 +123,118 @@ class Manifest(_Open):
     triplets: list[TripletEntry] = []
     contract: int = CONTRACT_VERSION
     version: str
+
+
+# --- Sidecar: what a person knows about an input (a user's <stem>.json, or an upload's options) ---
+# Numbers are strict (no "3" strings, no booleans) and finite, as a sidecar file was always read.
+Num = Annotated[float, Strict(), Field(allow_inf_nan=False)]
+Matrix3 = Annotated[list[Annotated[list[Num], Field(min_length=3, max_length=3)]], Field(min_length=3, max_length=3)]
+Matrix4 = Annotated[list[Annotated[list[Num], Field(min_length=4, max_length=4)]], Field(min_length=4, max_length=4)]
+DIST_LENGTHS = (4, 5, 8, 12, 14)  # OpenCV's distortion models
+
+
+class FieldProblem(ValueError):
+    """A check across fields, naming the field at fault (a sidecar's error names its key)."""
+
+    def __init__(self, field: str, what: str):
+        self.field, self.what = field, what
+        super().__init__(f"'{field}' {what}")
+
+
+def _check_K(K: list[list[float]], name: str) -> None:
+    if not (K[0][0] > 0 and K[1][1] > 0):
+        raise FieldProblem(name, "needs positive focal lengths")
+
+
+def check_depth_camera(K: list[list[float]] | None, T: list[list[float]] | None, names: tuple[str, str]) -> None:
+    """A separate depth camera: its intrinsics and ``color_from_depth`` (rigid, metres) come together."""
+    if (K is None) != (T is None):
+        raise FieldProblem(names[1] if T is None else names[0],
+                           f"is missing: {names[0]} and {names[1]} are given together")
+    if K is None:
+        return
+    _check_K(K, names[0])
+    R = [r[:3] for r in T[:3]]
+    # numpy stays out of the API process: R R^T = I checked by hand
+    ortho = all(abs(sum(R[i][k] * R[j][k] for k in range(3)) - (i == j)) < 1e-3 for i in range(3) for j in range(3))
+    if not ortho or any(abs(a - b) > 1e-9 for a, b in zip(T[3], (0, 0, 0, 1))):
+        raise FieldProblem(names[1], "must be a 4x4 rigid transform (rotation, translation in metres, last row 0 0 0 1)")
+
+
+class IntrinsicsFields(BaseModel):
+    """Pinhole intrinsics: ``K`` (3x3) or ``fx, fy, cx, cy`` (given together); optional OpenCV ``dist``."""
+
+    K: Optional[Matrix3] = None
+    fx: Optional[Num] = None
+    fy: Optional[Num] = None
+    cx: Optional[Num] = None
+    cy: Optional[Num] = None
+    dist: Optional[list[Num]] = None
+
+    @field_validator("dist")
+    @classmethod
+    def _dist(cls, v: list[float] | None) -> list[float] | None:
+        if v is not None and len(v) not in DIST_LENGTHS:
+            raise ValueError("must be a list of 4, 5, 8, 12 or 14 numbers (OpenCV order)")
+        return v
+
+    @model_validator(mode="after")
+    def _pinhole(self):
+        four = {"fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy}
+        if self.K is not None:
+            _check_K(self.K, "K")
+        elif any(v is not None for v in four.values()):
+            missing = [k for k, v in four.items() if v is None]
+            if missing:
+                raise FieldProblem(missing[0], "must be a number (fx, fy, cx, cy are given together)")
+            if not (self.fx > 0 and self.fy > 0):
+                raise FieldProblem("fx" if self.fx <= 0 else "fy", "must be a positive focal length")
+        return self
+
+    def K_matrix(self) -> list[list[float]] | None:
+        """The 3x3 intrinsics (``K`` wins over ``fx, fy, cx, cy``), or None."""
+        if self.K is not None:
+            return self.K
+        if self.fx is None:
+            return None
+        return [[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]]
+
+
+class Segment(BaseModel):
+    """One chunk given by the user: half-open ``frames`` [start, end) or ``seconds`` [a, b]."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    frames: Optional[Annotated[list[StrictInt], Field(min_length=2, max_length=2)]] = None
+    seconds: Optional[Annotated[list[Num], Field(min_length=2, max_length=2)]] = None
+    instruction: Optional[StrictStr] = Field(None, max_length=10_000)
+
+    @field_validator("frames", "seconds")
+    @classmethod
+    def _range(cls, v: list[float] | None) -> list[float] | None:
+        if v is not None and not (0 <= v[0] < v[1]):
+            raise ValueError("must be [start, end] with 0 <= start < end")
+        return v
+
+    @model_validator(mode="after")
+    def _one(self) -> "Segment":
+        if (self.frames is None) == (self.seconds is None):
+            raise ValueError("must be an object with exactly one of 'frames' or 'seconds'")
+        return self
+
+
+class SidecarFile(IntrinsicsFields):
+    """A sidecar JSON file (README.md's "Sidecar"); unknown keys are kept (and reported) rather than refused."""
+
+    model_config = ConfigDict(extra="allow")
+
+    fps: Optional[Annotated[Num, Field(gt=0)]] = None
+    depth_K: Optional[Matrix3] = None
+    color_from_depth: Optional[Matrix4] = None
+    instruction: Optional[StrictStr] = None
+    segments: list[Segment] = []
+
+    @model_validator(mode="after")
+    def _depth(self) -> "SidecarFile":
+        check_depth_camera(self.depth_K, self.color_from_depth, ("depth_K", "color_from_depth"))
+        return self

@@ -19,12 +19,12 @@ from typing import Any
 import cv2
 import numpy as np
 
-from .schema import CONTRACT_VERSION, MANIFEST, MAX_ID_LEN, ChunkEntry, Manifest, TripletEntry, TripletMeta, read_manifest, \
-    sanitize_id, triplet_key
+from .schema import CONTRACT_VERSION, MANIFEST, MAX_ID_LEN, ChunkEntry, Manifest, TripletEntry, TripletMeta, sanitize_id, \
+    triplet_key
 from .types import TripletResult
 
 PARTIAL = ".partial"
-__all__ = ["MANIFEST", "PARTIAL", "VideoWriter", "assign_ids", "clean_partials", "read_manifest", "sanitize_id"]
+__all__ = ["PARTIAL", "VideoWriter", "assign_ids", "clean_partials"]
 
 
 def assign_ids(paths: list[Path]) -> dict[Path, str]:

@@ -30,8 +30,7 @@ from typing import Any
 ARCHIVE = "archive.tar"
 RESULT_INFO = "result.json"
 # traceforge.schema is the contract's light module (no numpy/cv2), so the API may import it
-from traceforge.schema import MANIFEST, TRIPLET_FILES
-from traceforge.schema import read_manifest as _read_folder_manifest
+from traceforge.schema import MANIFEST, TRIPLET_FILES, read_manifest
 
 
 @dataclass(frozen=True)
@@ -146,11 +145,13 @@ def verify_attempt(attempt_dir: Path, video_id: str) -> None:
     the job's row.
     """
     folder = attempt_dir / video_id
+    manifest = read_manifest(folder)
+    if manifest is None:
+        raise TornAttempt("attempt is incomplete: its manifest is missing or unreadable")
     try:
-        manifest = json.loads((folder / MANIFEST).read_text())
         info = json.loads((attempt_dir / RESULT_INFO).read_text())
     except (OSError, json.JSONDecodeError) as e:
-        raise TornAttempt(f"attempt is incomplete: {type(e).__name__} reading its manifest or result info") from e
+        raise TornAttempt(f"attempt is incomplete: {type(e).__name__} reading its result info") from e
     files = {p.relative_to(folder).as_posix(): p.stat().st_size for p in folder.rglob("*")
              if p.is_file() and not p.is_symlink()}
     keys = [key for chunk in manifest.get("chunks", []) for key in chunk.get("triplets", [])]
@@ -191,8 +192,3 @@ def publish(attempt_dir: Path, result_dir: Path, video_id: str | None = None) ->
     _fsync_dir(result_dir.parent)
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)
-
-
-def read_manifest(paths: JobPaths, video_id: str) -> dict[str, Any] | None:
-    """The published result's manifest (:func:`traceforge.schema.read_manifest` of its folder)."""
-    return _read_folder_manifest(paths.video_dir(video_id))

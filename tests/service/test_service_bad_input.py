@@ -63,7 +63,7 @@ def test_rejected_content(alice, content, status, needle):
     ('{"tracker": "../../bin/sh"}', "pattern"),
     ('{"depth_camera": {"K": [[500, 0, 320], [0, 500, 240], [0, 0, 1]]}}', "color_from_depth"),
     ('{"depth_camera": {"K": [[500, 0, 320], [0, 500, 240], [0, 0, 1]], "color_from_depth": '
-     '[[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}}', "must be rigid"),
+     '[[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}}', "must be a 4x4 rigid"),
     ('{"intrinsics": {"fx": 100, "fy": 100, "cx": 1, "cy": 1, "dist": [NaN, 0, 0, 0]}}', "NaN is not a JSON number"),
     ('{"intrinsics": {"fx": 100, "fy": 100, "cx": 1, "cy": 1, "dist": [1e999, 0, 0, 0]}}', "finite"),
     ('{"fps": Infinity}', "Infinity is not a JSON number"),

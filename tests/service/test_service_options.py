@@ -5,8 +5,11 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
+from pydantic import ValidationError
 
 from service.options import JobOptions
+from traceforge.io.errors import InputError
 from traceforge.io.sidecar import parse_sidecar
 
 
@@ -50,3 +53,22 @@ def test_every_settable_key_is_a_real_config_field():
     for section, keys in JOB_SETTABLE.items():
         names = {f.name for f in dataclasses.fields(getattr(cfg, section))}
         assert set(keys) <= names, (section, set(keys) - names)
+
+
+@pytest.mark.parametrize("intrinsics, key", [
+    ({"fx": "525", "fy": 525, "cx": 320, "cy": 240}, "fx"),   # a string is not a number, in both
+    ({"fx": 525, "fy": True, "cx": 320, "cy": 240}, "fy"),    # nor a boolean
+    ({"fx": 525, "fy": 525, "cx": 320}, "cy"),
+    ({"K": [[0, 0, 320], [0, 525, 240], [0, 0, 1]]}, "K"),
+    ({"fx": 525, "fy": 525, "cx": 320, "cy": 240, "dist": [0.1, 0.2, 0.3]}, "dist"),
+])
+def test_options_and_sidecar_files_follow_one_rule(tmp_path, intrinsics, key):
+    """The API's ``intrinsics`` and a user's sidecar file are checked by the same model
+    (:class:`traceforge.schema.SidecarFile`): what one refuses, the other refuses, naming the same key."""
+    with pytest.raises(ValidationError) as api:
+        JobOptions.model_validate({"intrinsics": intrinsics})
+    assert key in str(api.value)
+    path = tmp_path / "rec.json"
+    path.write_text(json.dumps(intrinsics))
+    with pytest.raises(InputError, match=rf"rec\.json: sidecar field '{key}' "):
+        parse_sidecar(path)

@@ -15,7 +15,8 @@ beside wins if both exist). Schema, every key optional::
 
 Frame ranges are half-open ``[start, end)``; seconds become ``round(a * fps), round(b * fps)``
 with the final fps (the sidecar's if given, else the recording's). Sidecar values override the
-recording's (logged). ``depth_K`` and ``color_from_depth`` come together; with them the depth is
+recording's (logged). The rules are :class:`traceforge.schema.SidecarFile`'s, the same models that
+check an upload's job options. ``depth_K`` and ``color_from_depth`` come together; with them the depth is
 mapped into the colour camera (:mod:`traceforge.io.register`) instead of being taken as registered.
 """
 
@@ -23,14 +24,15 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pydantic import ValidationError
 
 from traceforge.io.errors import InputError
+from traceforge.schema import FieldProblem, SidecarFile
 from traceforge.types import Segment, SourceInfo
 
 log = logging.getLogger(__name__)
@@ -63,12 +65,29 @@ def find_sidecar(path: Path) -> Path | None:
     return cand if cand.is_file() and cand != path else None
 
 
-def _num(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+def _where(loc: tuple, element: bool = False) -> str:
+    """A pydantic error location as the sidecar key it names: ``segments[0].frames``."""
+    loc = list(loc)
+    while element and loc and isinstance(loc[-1], int):  # an element of a list or matrix: name the list
+        loc.pop()
+    return "".join(f"[{x}]" if isinstance(x, int) else (f".{x}" if i else str(x)) for i, x in enumerate(loc))
+
+
+def _problem(err: dict) -> str:
+    cause = (err.get("ctx") or {}).get("error")
+    if isinstance(cause, FieldProblem):
+        where = _where(err["loc"])
+        return f"sidecar field '{where + '.' if where else ''}{cause.field}' {cause.what}"
+    msg = err["msg"].removeprefix("Value error, ")
+    if err["type"] != "value_error":  # pydantic's own wording ("Input should be ...")
+        msg = "is invalid: " + msg[:1].lower() + msg[1:]
+        return f"sidecar field '{_where(err['loc'], element=True)}' {msg}"
+    return f"sidecar field '{_where(err['loc'])}' {msg}"
 
 
 def parse_sidecar(path: Path) -> Sidecar:
-    """Read and validate a sidecar; InputError naming the file and the field when it is wrong."""
+    """Read and validate a sidecar (:class:`traceforge.schema.SidecarFile`); InputError naming the file and
+    the field when it is wrong."""
     try:
         d = json.loads(Path(path).read_text())
     except (OSError, UnicodeDecodeError) as e:
@@ -77,82 +96,21 @@ def parse_sidecar(path: Path) -> Sidecar:
         raise InputError(path, f"sidecar is not valid JSON ({e})") from e
     if not isinstance(d, dict):
         raise InputError(path, "sidecar must be a JSON object")
-
-    def bad(key: str, what: str):
-        return InputError(path, f"sidecar field '{key}' {what}")
-
-    sc = Sidecar(path=Path(path))
-    if "K" in d:
-        sc.K = _matrix(d["K"], 3)
-        if sc.K is None:
-            raise bad("K", "must be a 3x3 list of numbers")
-    elif any(k in d for k in ("fx", "fy", "cx", "cy")):
-        for k in ("fx", "fy", "cx", "cy"):
-            if not _num(d.get(k)):
-                raise bad(k, "must be a number (fx, fy, cx, cy are given together)")
-        sc.K = np.array([[d["fx"], 0, d["cx"]], [0, d["fy"], d["cy"]], [0, 0, 1]], np.float64)
-    if sc.K is not None and not (sc.K[0, 0] > 0 and sc.K[1, 1] > 0):
-        raise bad("K", "needs positive focal lengths")
-    _parse_depth_camera(d, sc, bad)
-    if "dist" in d:
-        v = d["dist"]
-        if not (isinstance(v, list) and len(v) in (4, 5, 8, 12, 14) and all(_num(x) for x in v)):
-            raise bad("dist", "must be a list of 4, 5, 8, 12 or 14 numbers (OpenCV order)")
-        sc.dist = np.array(v, dtype=np.float64)
-    if "fps" in d:
-        if not (_num(d["fps"]) and d["fps"] > 0):
-            raise bad("fps", "must be a positive number")
-        sc.fps = float(d["fps"])
-    if "instruction" in d:
-        if not isinstance(d["instruction"], str):
-            raise bad("instruction", "must be a string")
-        sc.instruction = d["instruction"]
-    segs = d.get("segments", [])
-    if not isinstance(segs, list):
-        raise bad("segments", "must be a list")
-    for i, s in enumerate(segs):
-        key = f"segments[{i}]"
-        if not isinstance(s, dict) or ("frames" in s) == ("seconds" in s):
-            raise bad(key, "must be an object with exactly one of 'frames' or 'seconds'")
-        unit = "frames" if "frames" in s else "seconds"
-        r = s[unit]
-        ok = isinstance(r, list) and len(r) == 2 and all(_num(x) and x >= 0 for x in r)
-        if unit == "frames":
-            ok = ok and all(isinstance(x, int) for x in r)
-        if not ok or r[0] >= r[1]:
-            raise bad(f"{key}.{unit}", f"must be [start, end] with 0 <= start < end"
-                      f"{' (integers)' if unit == 'frames' else ''}")
-        instr = s.get("instruction")
-        if instr is not None and not isinstance(instr, str):
-            raise bad(f"{key}.instruction", "must be a string")
-        sc.segments.append({unit: [r[0], r[1]], "instruction": instr})
-    unknown = set(d) - {"K", "fx", "fy", "cx", "cy", "dist", "fps", "instruction", "segments", "depth_K",
-                        "color_from_depth"}
-    if unknown:
-        log.warning("%s: ignoring unknown sidecar keys %s", path, sorted(unknown))
-    return sc
-
-
-def _matrix(v: Any, n: int) -> np.ndarray | None:
-    ok = isinstance(v, list) and len(v) == n and all(
-        isinstance(r, list) and len(r) == n and all(_num(x) for x in r) for r in v)
-    return np.array(v, dtype=np.float64) if ok else None
-
-
-def _parse_depth_camera(d: dict, sc: Sidecar, bad) -> None:
-    if ("depth_K" in d) != ("color_from_depth" in d):
-        raise bad("depth_K" if "depth_K" not in d else "color_from_depth",
-                  "is missing: depth_K and color_from_depth are given together")
-    if "depth_K" not in d:
-        return
-    K = _matrix(d["depth_K"], 3)
-    if K is None or not (K[0, 0] > 0 and K[1, 1] > 0):
-        raise bad("depth_K", "must be a 3x3 list of numbers with positive focal lengths")
-    T = _matrix(d["color_from_depth"], 4)
-    if T is None or not np.allclose(T[3], [0, 0, 0, 1]) or not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-3):
-        raise bad("color_from_depth", "must be a 4x4 rigid transform (rotation, translation in metres, "
-                  "last row 0 0 0 1)")
-    sc.depth_K, sc.color_from_depth = K, T
+    try:
+        m = SidecarFile.model_validate(d)
+    except ValidationError as e:
+        raise InputError(path, _problem(e.errors()[0])) from None
+    if m.model_extra:
+        log.warning("%s: ignoring unknown sidecar keys %s", path, sorted(m.model_extra))
+    K = m.K_matrix()
+    return Sidecar(
+        path=Path(path), K=None if K is None else np.array(K, np.float64),
+        dist=None if m.dist is None else np.array(m.dist, np.float64),
+        fps=m.fps, instruction=m.instruction,
+        segments=[{"frames" if s.frames is not None else "seconds": list(s.frames or s.seconds),
+                   "instruction": s.instruction} for s in m.segments],
+        depth_K=None if m.depth_K is None else np.array(m.depth_K, np.float64),
+        color_from_depth=None if m.color_from_depth is None else np.array(m.color_from_depth, np.float64))
 
 
 def apply_sidecar(info: SourceInfo, sc: Sidecar) -> None:
