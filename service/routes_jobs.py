@@ -19,7 +19,8 @@ from workers.layout import JobPaths, incoming_dir
 
 from .deps import current_owner, in_thread, owned_job, remove_job_files, settings_of, store_of
 from .options import JobOptions, OptionsError, parse_options
-from .upload import BodyIdleTimeout, Received, UploadError, idle_limited, receive_multipart, safe_name, sniff
+from .upload import UPLOAD_EXTS, BodyIdleTimeout, Received, UploadError, idle_limited, receive_multipart, safe_name, \
+    sniff
 from .views import JobList, JobOut, Status, decode_page_token, encode_page_token, job_out
 
 log = logging.getLogger(__name__)
@@ -32,7 +33,8 @@ _IDEM_RE = re.compile(r"[\x21-\x7e]{1,255}")
 _UPLOAD_BODY = {"requestBody": {"required": True, "content": {"multipart/form-data": {"schema": {
     "type": "object", "required": ["file"], "properties": {
         "file": {"type": "string", "format": "binary",
-                 "description": "a video (.mp4 .mov .mkv .webm .avi) or a ROS 2 .mcap recording"},
+                 "description": "a video or a ROS 2 recording: "
+                                f"{' '.join(sorted({e for exts in UPLOAD_EXTS.values() for e in exts}))}"},
         "options": {"type": "string", "description": "JSON JobOptions: pose, tracker, intrinsics, depth_camera, "
                     "fps, segments, instruction, color_topic, depth_topic, config (unknown fields are rejected)",
                     "example": '{"instruction": "pick up the cup", "intrinsics": {"fx": 500, "fy": 500, '

@@ -87,8 +87,11 @@ def sniff(head: bytes) -> str | None:
     return None
 
 
-_EXTS = {"mp4": (".mp4", ".mov"), "mkv": (".mkv", ".webm"), "webm": (".webm", ".mkv"),
-         "avi": (".avi",), "mcap": (".mcap",)}
+# The file names a sniffed container may keep, first the one given otherwise. Each must be a registered
+# reader's extension (traceforge.io.readers, which this light process does not import: its readers load
+# cv2); tests/service/test_service_formats.py checks that.
+UPLOAD_EXTS = {"mp4": (".mp4", ".mov"), "mkv": (".mkv", ".webm"), "webm": (".webm", ".mkv"),
+               "avi": (".avi",), "mcap": (".mcap",)}
 
 
 def safe_name(raw: str | None, kind: str) -> str:
@@ -102,8 +105,8 @@ def safe_name(raw: str | None, kind: str) -> str:
     base = re.split(r"[\\/]", unicodedata.normalize("NFKC", raw or ""))[-1]
     base = re.sub(r"[^A-Za-z0-9._-]", "_", base).lstrip(".")[:120] or "upload"
     stem, ext = os.path.splitext(base)
-    if ext.lower() not in _EXTS[kind]:
-        stem, ext = base, _EXTS[kind][0]
+    if ext.lower() not in UPLOAD_EXTS[kind]:
+        stem, ext = base, UPLOAD_EXTS[kind][0]
     stem = stem.strip("._-") or "upload"
     return f"{stem}{ext.lower()}"
 

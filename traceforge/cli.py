@@ -10,6 +10,7 @@ from importlib.metadata import entry_points
 from pathlib import Path
 
 from .config import load_config, to_dict
+from .registry import chunker_names
 
 COMMAND_GROUP = "traceforge.commands"  # entry points: name -> add_commands(subparsers)
 
@@ -91,9 +92,9 @@ def cmd_process(args: argparse.Namespace) -> int:
 
 
 def cmd_backends(args: argparse.Namespace) -> int:
-    from .registry import CAMERAS, TRACKERS
+    from .registry import CAMERAS, CHUNKERS, TRACKERS
 
-    for reg in (CAMERAS, TRACKERS):
+    for reg in (CAMERAS, TRACKERS, CHUNKERS):
         print(f"{reg.kind} backends:")
         for e in reg.entries():
             hint = e.install_hint()
@@ -134,7 +135,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "(repeatable; applied over --config; values are JSON when they parse)")
     pr.add_argument("--pose", help="depth/pose backend: auto, sensor, colmap, vggt, or none for 2D only (see `traceforge backends`)")
     pr.add_argument("--tracker", help="tracker: auto, flowlk, lk, cotracker3 (see `traceforge backends`)")
-    pr.add_argument("--chunking", choices=["events", "fixed"],
+    pr.add_argument("--chunking", choices=chunker_names(),
                     help="chunks without sidecar segments: motion events (default) or fixed windows of chunk.window frames")
     pr.add_argument("--query-stride", type=int, metavar="N",
                     help="a triplet every N frames of each chunk (default 5); 0 = one triplet per chunk")

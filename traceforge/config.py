@@ -26,8 +26,9 @@ VERSION = "0.1.0"
 class ChunkConfig:
     """How a video is cut into chunks when no segments are given."""
 
-    method: Literal["events", "fixed"] = "events"
-    """Chunker without given segments: "events" cuts where something moves on its own (camera motion
+    method: str = field(default="events", metadata={"choices": "chunkers"})
+    """Chunker without given segments (one of the registered chunkers, :data:`traceforge.registry.CHUNKERS`):
+    "events" cuts where something moves on its own (camera motion
     alone does not count; see ``events`` and :mod:`traceforge.chunking.events`); "fixed" cuts windows of
     ``window`` frames every ``stride`` frames. Segments given in a sidecar always win."""
     window: int = 48
@@ -331,7 +332,20 @@ def from_dict(data: dict[str, Any], cls: type = Config, where: str = "config") -
             kwargs[name] = from_dict(value, hint, f"{where}.{name}")
         else:
             kwargs[name] = check_value(hint, value, f"{where}.{name}")
+            if fields[name].metadata.get("choices") == "chunkers":
+                _check_choice(value, _chunker_names(), f"{where}.{name}")
     return cls(**kwargs)
+
+
+def _chunker_names() -> tuple[str, ...]:
+    from .registry import chunker_names  # registered at run time: a new chunker is one module
+
+    return chunker_names()
+
+
+def _check_choice(value: Any, choices: tuple, where: str) -> None:
+    if value not in choices:
+        raise ConfigError(f"{where}: expected one of {', '.join(map(repr, choices))}, got {value!r}")
 
 
 def check_value(hint: Any, value: Any, where: str) -> Any:
@@ -353,9 +367,7 @@ def check_value(hint: Any, value: Any, where: str) -> Any:
         raise ConfigError(problems[0] if len(problems) == 1 else f"{where}: got {value!r}, which fits none of "
                           f"{' | '.join(getattr(o, '__name__', str(o)) for o in options)}")
     if origin is Literal:
-        choices = typing.get_args(hint)
-        if value not in choices:
-            raise ConfigError(f"{where}: expected one of {', '.join(map(repr, choices))}, got {value!r}")
+        _check_choice(value, typing.get_args(hint), where)
         return value
     if hint is bool:
         if not isinstance(value, bool):

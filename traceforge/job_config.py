@@ -19,8 +19,9 @@ import math
 from typing import Any
 
 from .config import ConfigError
+from .registry import chunker_names
 
-Spec = Any  # (int|float, lo, hi) | bool | tuple[str, ...]
+Spec = Any  # (int|float, lo, hi) | bool | tuple[str, ...] | a function returning the choices
 
 _PX = (float, 0.0, 1000.0)
 _FRAC = (float, 0.0, 1.0)
@@ -29,7 +30,7 @@ _SECONDS = (float, 0.0, 3600.0)
 _FRAMES = (int, 1, 100_000)
 
 JOB_SETTABLE: dict[str, dict[str, Spec]] = {
-    "chunk": {"method": ("events", "fixed"), "window": (int, 2, 100_000), "stride": (int, 0, 100_000),
+    "chunk": {"method": chunker_names, "window": (int, 2, 100_000), "stride": (int, 0, 100_000),
               "min_frames": _FRAMES, "query_stride": (int, 0, 100_000), "query_min_frames": (int, 2, 100_000)},
     "events": {
         "step_s": _SECONDS, "fb_max_px": _PX, "min_eig": (float, 0.0, 1.0), "min_points": (int, 1, 100_000),
@@ -99,6 +100,8 @@ def check_job_config(data: Any, where: str = "config") -> dict[str, dict[str, An
 def _problem(spec: Spec, value: Any) -> str | None:
     if spec is bool:
         return None if isinstance(value, bool) else "expected true or false"
+    if callable(spec):
+        spec = spec()
     if isinstance(spec, tuple) and spec and isinstance(spec[0], str):
         return None if value in spec else f"expected one of {', '.join(spec)}"
     kind, lo, hi = spec

@@ -24,13 +24,14 @@ import numpy as np
 from . import geometry as geo
 from .assemble import make_triplet
 from .camera import pick_camera
-from .chunking import fixed_windows, from_segments, iter_clips
-from .chunking.events import event_chunks
+from .chunking.clips import iter_clips
+from .chunking.segments import from_segments
 from .chunking.keyframes import jpeg_bytes, representative_frames
 from .config import VERSION, Config, ConfigError, to_dict
 from .instructions import write_instructions
 from .io import open_source
 from .io.prefetch import prefetch
+from .registry import CHUNKERS, UnknownBackend, chunker_names
 from .store import VideoWriter
 from .tracking import pick_tracker
 from .triplets import local_frames, slice_cameras, slice_tracks, stacked_queries
@@ -87,20 +88,18 @@ def plan_chunks(info: SourceInfo, cfg: Config, first_pass: Callable[[], Iterable
                 ) -> tuple[Iterable[Chunk], dict[str, Any]]:
     """The chunks of one input (sorted by start) and a summary of how they were found.
 
-    Given segments win; else ``cfg.chunk.method``: "fixed" windows, or "events", which runs the motion
-    pass over ``first_pass()`` (a fresh iteration over the whole source).
+    Given segments win; else the chunker registered as ``cfg.chunk.method``
+    (:data:`~traceforge.registry.CHUNKERS`), which may run a pass over ``first_pass()`` (a fresh
+    iteration over the whole source) before it cuts.
     """
     if info.segments:
         return from_segments(info.segments, info.instruction), {"method": "sidecar"}
-    method = cfg.chunk.method
-    if method == "fixed":
-        return fixed_windows(cfg.chunk, info.instruction), {"method": "fixed"}
-    if method == "events":
-        if first_pass is None:
-            raise ValueError("event chunking needs a first pass over the frames")
-        plan = event_chunks(first_pass(), info.fps, cfg.events, cfg.chunk, info.instruction)
-        return plan.chunks, plan.summary()
-    raise ConfigError(f"chunk.method: unknown chunker {method!r}; known: events, fixed")
+    try:
+        chunker = CHUNKERS.create(cfg.chunk.method, cfg)
+    except UnknownBackend:
+        raise ConfigError(f"chunk.method: unknown chunker {cfg.chunk.method!r}; known: "
+                          f"{', '.join(chunker_names())}") from None
+    return chunker.plan(info, first_pass)
 
 
 def add_instructions(results: list[TripletResult], clip: Clip, cfg: Config) -> dict[str, tuple[int, np.ndarray]]:

@@ -1,9 +1,9 @@
 """Name -> backend registries.
 
-A backend is a class in its own module that registers itself with ``@CAMERAS.register`` or
-``@TRACKERS.register``. Backend modules must stay light at import (heavy packages are imported inside
+A backend is a class in its own module that registers itself with ``@CAMERAS.register``,
+``@TRACKERS.register`` or ``@CHUNKERS.register``. Backend modules must stay light at import (heavy packages are imported inside
 their methods), so listing backends never loads torch or pycolmap. Packages ``traceforge.camera`` and
-``traceforge.tracking`` import every module they contain, so a new backend is one new module.
+``traceforge.tracking`` (and ``traceforge.chunking.methods``) import every module they contain, so a new backend is one new module.
 """
 
 from __future__ import annotations
@@ -99,3 +99,11 @@ class Registry(Generic[T]):
 
 CAMERAS: Registry = Registry("depth/pose", "traceforge.camera")
 TRACKERS: Registry = Registry("tracker", "traceforge.tracking")
+# A chunker's ``plan(info, first_pass)`` returns (chunks sorted by start, summary with "method");
+# ``first_pass()`` is a fresh iteration over the source, for chunkers that look at every frame first.
+CHUNKERS: Registry = Registry("chunker", "traceforge.chunking.methods")
+
+
+def chunker_names() -> tuple[str, ...]:
+    """The registered chunkers (``chunk.method``'s choices), sorted."""
+    return tuple(e.name for e in CHUNKERS.entries())

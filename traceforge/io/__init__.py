@@ -15,11 +15,10 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-from traceforge.io import images, mcap, tum, video  # noqa: F401 - the built-in readers register themselves
 from traceforge.io.base import Source, UndistortedSource, has_distortion
 from traceforge.io.discover import discover
 from traceforge.io.errors import InputError
-from traceforge.io.readers import Reader, readers
+from traceforge.io.readers import Reader, expected, readers
 from traceforge.io.register import RegisteredDepthSource
 from traceforge.io.sidecar import apply_sidecar, find_sidecar, parse_sidecar
 
@@ -50,9 +49,7 @@ def open_source(path: Path, color_topic: str | None = None,
     reader = _reader_for(path)
     if reader is None:
         what = "folder" if path.is_dir() else "file"
-        raise InputError(path, f"not a supported input {what} (expected a video "
-                               f"{'/'.join(sorted(video.VIDEO_EXTS))}, an .mcap recording, a "
-                               "folder of images, or a TUM RGB-D folder with rgb.txt and depth.txt)")
+        raise InputError(path, f"not a supported input {what} (expected {expected()})")
     kind = reader.kind
     src = reader.open(path, color_topic=color_topic, depth_topic=depth_topic)
     try:

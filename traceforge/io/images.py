@@ -91,4 +91,5 @@ def open_images(folder: Path) -> ImageFolderSource:
     return ImageFolderSource(Path(folder))
 
 
-register(Reader("images", detect, lambda p, **_: open_images(p), order=20, folder="leaf"))
+register(Reader("images", detect, lambda p, **_: open_images(p), order=20, folder="leaf",
+                what="a folder of images"))

@@ -310,4 +310,4 @@ def open_mcap(path: Path, color_topic: str | None = None,
 
 
 register(Reader("mcap", detect, lambda p, color_topic=None, depth_topic=None, **_: open_mcap(p, color_topic, depth_topic),
-                order=40, file_exts=frozenset({".mcap"})))
+                order=40, file_exts=frozenset({".mcap"}), what="an .mcap recording"))

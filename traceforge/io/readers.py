@@ -32,6 +32,8 @@ class Reader:
     folder: Literal["whole", "leaf"] | None = None
     """For folder inputs: "whole" claims a folder before looking inside it (never descended into);
     "leaf" claims it only when nothing below it is an input."""
+    what: str = ""
+    """What it reads, for the error on an input no reader takes ("a TUM RGB-D folder with ...")."""
 
 
 _READERS: dict[str, Reader] = {}
@@ -54,6 +56,11 @@ def readers() -> list[Reader]:
             if not mod.name.startswith("_"):
                 importlib.import_module(f"traceforge.io.{mod.name}")
     return sorted(_READERS.values(), key=lambda r: (r.order, r.kind))
+
+
+def expected() -> str:
+    """What ``traceforge process`` takes, reader by reader (for the "not a supported input" error)."""
+    return ", ".join(r.what or f"a {r.kind} input" for r in readers())
 
 
 def file_exts() -> frozenset[str]:

@@ -169,4 +169,5 @@ def open_tum(folder: Path) -> TumSource:
     return TumSource(Path(folder))
 
 
-register(Reader("tum", detect, lambda p, **_: open_tum(p), order=10, folder="whole"))
+register(Reader("tum", detect, lambda p, **_: open_tum(p), order=10, folder="whole",
+                what="a TUM RGB-D folder with rgb.txt and depth.txt"))

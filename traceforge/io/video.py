@@ -174,4 +174,5 @@ class CvVideoSource(BaseSource):
                                     "(file truncated?)")
 
 
-register(Reader("video", detect, lambda p, **_: open_video(p), order=30, file_exts=VIDEO_EXTS))
+register(Reader("video", detect, lambda p, **_: open_video(p), order=30, file_exts=VIDEO_EXTS,
+                what=f"a video {'/'.join(sorted(VIDEO_EXTS))}"))
