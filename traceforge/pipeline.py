@@ -6,7 +6,9 @@ frame: lift -> reference camera -> retime -> instructions -> store (one triplet 
 Chunks come from the sidecar's segments, else from ``cfg.chunk.method``. "events" needs the motion of
 every frame before any chunk is known, so it reads the source twice: a first, cheap pass at low
 resolution computes the motion signal (:mod:`traceforge.chunking.events`; it keeps no full frame),
-then the usual streaming pass assembles each chunk's frames (:func:`~traceforge.chunking.iter_clips`).
+then the usual streaming pass assembles each chunk's frames (:func:`~traceforge.chunking.clips.iter_clips`).
+The store writes what comes out (:class:`~traceforge.store.VideoWriter`: triplets, chunk extras and
+previews, the manifest).
 Every reader's ``frames()`` starts again from the first frame when called again.
 """
 
@@ -26,8 +28,8 @@ from .assemble import make_triplet
 from .camera import pick_camera
 from .chunking.clips import iter_clips
 from .chunking.segments import from_segments
-from .chunking.keyframes import jpeg_bytes, representative_frames
-from .config import VERSION, Config, ConfigError, to_dict
+from .chunking.keyframes import representative_frames
+from .config import Config, ConfigError, to_dict
 from .instructions import write_instructions
 from .io import open_source
 from .io.prefetch import prefetch
@@ -168,7 +170,7 @@ def process_input(
             t0 = time.perf_counter()
             frames3 = add_instructions(results, clip, cfg)
             t0 = timer.add("instructions", t0)
-            write_chunk(writer, n_chunks, clip, results, frames3, cfg)
+            writer.write_chunk(n_chunks, results, frames3, clip.frames if cfg.output.previews else None)
             timer.add("write", t0)
             n_chunks += 1
             if progress:
@@ -176,17 +178,10 @@ def process_input(
                           "triplets": len(results), "n_3d": sum(r.mode == "3d" for r in results),
                           "frames": [clip.chunk.start, clip.chunk.end], "n_frames": info.n_frames})
         note = _check_outcome(path, info, n_chunks, saw_depth, max(decoded[0], first[0]), chunking["method"])
-        manifest = {
-            "video_id": video_id, "source": str(path) if source_name is None else source_name,
-            "status": "done", "reason": note,
-            "kind": info.kind, "fps": info.fps, "image_size": [info.width, info.height],
-            "chunking": chunking,
-            "timings_s": {k: round(v, 4) for k, v in timer.seconds.items()},
-            "wall_s": round(time.perf_counter() - t_start, 3),
-            "source_extra": _source_extra(info, source_name is not None),
-            "config": to_dict(cfg) if saved_config is None else saved_config, "version": VERSION,
-        }
-        return writer.publish(manifest)
+        return writer.publish_video(
+            info, str(path) if source_name is None else source_name, note, chunking, timer.seconds,
+            time.perf_counter() - t_start, to_dict(cfg) if saved_config is None else saved_config,
+            names_only=source_name is not None)
     except BaseException:
         writer.discard()
         raise
@@ -196,30 +191,6 @@ def process_input(
         for g in streams:
             g.close()
         source.close()
-
-
-def write_chunk(writer: VideoWriter, k: int, clip: Clip, results: list[TripletResult],
-                frames3: dict[str, tuple[int, np.ndarray]], cfg: Config) -> None:
-    """Chunk k's triplets, then its extras (start/mid/end frames, previews of its first triplet)."""
-    for r in results:
-        writer.write_triplet(k, r)
-    for name, (_, rgb) in frames3.items():
-        writer.write_chunk_file(k, f"{name}.jpg", jpeg_bytes(rgb, cfg.output.jpeg_quality))
-    if cfg.output.previews:
-        from .preview import preview_files
-
-        r = results[0]  # the chunk's first triplet spans the whole chunk
-        for name, data in preview_files(clip.frames, r.raw, r.meta, r.trace, r.valid).items():
-            writer.write_chunk_file(k, name, data)
-
-
-def _source_extra(info: SourceInfo, names_only: bool) -> dict[str, Any]:
-    """The reader's scalar notes for the manifest; with ``names_only``, paths (the sidecar's) become
-    bare file names."""
-    extra = {k: v for k, v in info.extra.items() if isinstance(v, (str, int, float, bool))}
-    if names_only and isinstance(extra.get("sidecar"), str):
-        extra["sidecar"] = Path(extra["sidecar"]).name
-    return extra
 
 
 def _timed(frames, timer: StageTimer | None, count: list[int], should_cancel: Callable[[], bool] | None = None):

@@ -21,7 +21,7 @@ import numpy as np
 
 from .schema import CONTRACT_VERSION, MANIFEST, MAX_ID_LEN, ChunkEntry, Manifest, TripletEntry, TripletMeta, sanitize_id, \
     triplet_key
-from .types import TripletResult
+from .types import SourceInfo, TripletResult
 
 PARTIAL = ".partial"
 __all__ = ["PARTIAL", "VideoWriter", "assign_ids", "clean_partials"]
@@ -126,6 +126,41 @@ class VideoWriter:
         chunk = next(c for c in self.chunks if c["chunk"] == k)
         self.write_file(f"{chunk['triplets'][0]}.{name}", data)
 
+    def write_chunk(self, k: int, results: list[TripletResult], frames3: dict[str, tuple[int, np.ndarray]],
+                    preview_frames: np.ndarray | None = None) -> None:
+        """Chunk k's triplets, then its extras: the start/mid/end frames, and previews of its first
+        triplet (which spans the whole chunk) drawn over ``preview_frames`` when given."""
+        from .chunking.keyframes import jpeg_bytes
+
+        for r in results:
+            self.write_triplet(k, r)
+        for name, (_, rgb) in frames3.items():
+            self.write_chunk_file(k, f"{name}.jpg", jpeg_bytes(rgb, self.jpeg_quality))
+        if preview_frames is not None:
+            from .preview import preview_files
+
+            r = results[0]
+            for name, data in preview_files(preview_frames, r.raw, r.meta, r.trace, r.valid).items():
+                self.write_chunk_file(k, name, data)
+
+    def publish_video(self, info: SourceInfo, source: str, reason: str | None, chunking: dict[str, Any],
+                      timings_s: dict[str, float], wall_s: float, config: dict[str, Any],
+                      names_only: bool = False) -> dict:
+        """The manifest of a processed input (what it was, how it was chunked, stage timings, the
+        saved config), published with :meth:`publish`. ``names_only``: the source's paths (its
+        sidecar's) are given as bare file names (the service publishes no server path)."""
+        from .config import VERSION
+
+        return self.publish({
+            "video_id": self.video_id, "source": source, "status": "done", "reason": reason,
+            "kind": info.kind, "fps": info.fps, "image_size": [info.width, info.height],
+            "chunking": chunking,
+            "timings_s": {k: round(v, 4) for k, v in timings_s.items()},
+            "wall_s": round(wall_s, 3),
+            "source_extra": _source_extra(info, names_only),
+            "config": config, "version": VERSION,
+        })
+
     def publish(self, manifest: dict) -> dict:
         """Write the manifest last (validated through :class:`~traceforge.schema.Manifest`), then swap
         the staged folder in for any previous one.
@@ -149,6 +184,15 @@ class VideoWriter:
 
     def discard(self) -> None:
         shutil.rmtree(self.stage, ignore_errors=True)
+
+
+def _source_extra(info: SourceInfo, names_only: bool) -> dict[str, Any]:
+    """The reader's scalar notes for the manifest; with ``names_only``, paths (the sidecar's) become
+    bare file names."""
+    extra = {k: v for k, v in info.extra.items() if isinstance(v, (str, int, float, bool))}
+    if names_only and isinstance(extra.get("sidecar"), str):
+        extra["sidecar"] = Path(extra["sidecar"]).name
+    return extra
 
 
 def clean_partials(out_root: Path) -> int:
