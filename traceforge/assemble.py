@@ -87,7 +87,6 @@ def make_triplet(clip: Clip, info: SourceInfo, cfg: Config, q: int, t0: int, tra
         "grid": [cfg.track.grid, cfg.track.grid],
         "steps": cfg.retime.steps,
         "retime": rinfo,
-        "instructions": [{"style": "human", "text": t} for t in ch.instructions],
         "quality": quality,
         "reason": reason,
         "chunk_origin": ch.origin,

@@ -64,11 +64,6 @@ JOB_SETTABLE: dict[str, dict[str, Spec]] = {
 }
 
 
-def settable_keys() -> list[str]:
-    """Every ``section.key`` a job may set, sorted (for docs and error messages)."""
-    return sorted(f"{s}.{k}" for s, keys in JOB_SETTABLE.items() for k in keys)
-
-
 def check_job_config(data: Any, where: str = "config") -> dict[str, dict[str, Any]]:
     """Validate a job's partial config against :data:`JOB_SETTABLE`; returns it unchanged.
 

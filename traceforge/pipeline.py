@@ -26,9 +26,8 @@ import numpy as np
 from . import geometry as geo
 from .assemble import make_triplet
 from .camera import pick_camera
-from .chunking.clips import iter_clips
+from .chunking.clips import iter_clips, representative_frames
 from .chunking.segments import from_segments
-from .chunking.keyframes import representative_frames
 from .config import Config, ConfigError, to_dict
 from .instructions import write_instructions
 from .io import open_source

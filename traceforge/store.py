@@ -63,6 +63,19 @@ def _json_default(o: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
+def jpeg_bytes(rgb: np.ndarray, quality: int = 95, max_side: int = 0) -> bytes:
+    """JPEG of an RGB image, shrunk first so its long side is at most ``max_side`` (0: as is)."""
+    h, w = rgb.shape[:2]
+    if max_side and max(h, w) > max_side:
+        s = max_side / max(h, w)
+        rgb = cv2.resize(rgb, (max(1, round(w * s)), max(1, round(h * s))), interpolation=cv2.INTER_AREA)
+    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR),
+                           [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise ValueError("JPEG encoding failed")
+    return buf.tobytes()
+
+
 def encode_depth_mm(depth_m: np.ndarray) -> np.ndarray:
     """Metres -> uint16 millimetres; unknown -> 0; beyond 65.535 m clipped, never wrapped."""
     mm = np.where(np.isfinite(depth_m) & (depth_m > 0), np.rint(depth_m * 1000.0), 0)
@@ -102,9 +115,7 @@ class VideoWriter:
         key = triplet_key(self.video_id, k, r.ref_frame)
         meta = json.loads(json.dumps(dict(r.meta, chunk=k, contract=CONTRACT_VERSION), default=_json_default))
         meta = TripletMeta.model_validate(meta).model_dump(mode="json")
-        ok, jpg = cv2.imencode(".jpg", cv2.cvtColor(r.ref_rgb, cv2.COLOR_RGB2BGR),
-                               [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
-        self.write_file(f"{key}.rgb.jpg", jpg.tobytes())
+        self.write_file(f"{key}.rgb.jpg", jpeg_bytes(r.ref_rgb, self.jpeg_quality))
         if r.ref_depth is not None:
             ok, png = cv2.imencode(".png", encode_depth_mm(r.ref_depth))
             self.write_file(f"{key}.depth.png", png.tobytes())
@@ -130,8 +141,6 @@ class VideoWriter:
                     preview_frames: np.ndarray | None = None) -> None:
         """Chunk k's triplets, then its extras: the start/mid/end frames, and previews of its first
         triplet (which spans the whole chunk) drawn over ``preview_frames`` when given."""
-        from .chunking.keyframes import jpeg_bytes
-
         for r in results:
             self.write_triplet(k, r)
         for name, (_, rgb) in frames3.items():

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from traceforge import geometry as geo
-from traceforge.io.register import register_depth
+from traceforge.io.register import DepthToColor
 
 
 def plane_depth(K, size, cam_from_world, n, d):
@@ -30,7 +30,7 @@ def test_tilted_plane_registers_to_the_colour_cameras_exact_depth():
     depth_from_world = geo.invert(color_from_depth) @ color_from_world
     raw = plane_depth(K_d, (640, 480), depth_from_world, n, d).astype(np.float32)
     raw[200:220, 300:340] = 0  # a hole in the depth image stays unknown
-    reg = register_depth(raw, K_d, K_c, color_from_depth, (640, 480))
+    reg = DepthToColor(K_d, K_c, color_from_depth, raw.shape, (640, 480))(raw)
     exact = plane_depth(K_c, (640, 480), color_from_world, n, d)
     ok = reg > 0
     # The depth camera's narrower view covers the middle of the colour image.
@@ -48,7 +48,7 @@ def test_nearest_surface_wins_where_two_land_on_one_pixel():
     raw = np.full((48, 64), 2.0, np.float32)
     raw[20:28, 28:36] = 1.0  # a near square in front of a far wall
     T = geo.se3(np.eye(3), np.array([-0.05, 0.0, 0.0]))  # the colour camera 5 cm to the right
-    reg = register_depth(raw, K, K, T, (64, 48))
+    reg = DepthToColor(K, K, T, raw.shape, (64, 48))(raw)
     # Near points move 5 px left, far ones 2.5 px: the square hides the wall it now covers, and the
     # wall it uncovers on its right was never seen by the depth camera, so it stays unknown.
     row = reg[24]

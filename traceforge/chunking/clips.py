@@ -1,4 +1,5 @@
-"""Assemble the frames of each chunk from a frame stream, holding only what pending chunks need."""
+"""Assemble the frames of each chunk from a frame stream, holding only what pending chunks need; a
+chunk's representative frames."""
 
 from __future__ import annotations
 
@@ -74,3 +75,15 @@ def iter_clips(frames: Iterable[Frame], chunks: Iterable[Chunk], fps: float, min
         c.end = end
         last_end = max(last_end, end)
         yield _clip(c, [buf[i] for i in range(c.start, end)], fps, _after(buf, end, min(n, end + context)))
+
+
+KEYFRAME_NAMES = ("start", "mid", "end")
+
+
+def representative_frames(clip: Clip) -> dict[str, tuple[int, np.ndarray]]:
+    """The chunk's three representative frames, written beside it as ``<key>.start.jpg``, ``.mid.jpg``,
+    ``.end.jpg`` and shown to the instruction model: ``{"start": (source index, rgb), "mid": ...,
+    "end": ...}``, the clip's first, middle (``T // 2``) and last frame."""
+    T = len(clip.frames)
+    picks = (0, T // 2, T - 1)
+    return {name: (int(clip.indices[i]), clip.frames[i]) for name, i in zip(KEYFRAME_NAMES, picks)}

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from ..chunking.keyframes import jpeg_bytes
+from ..store import jpeg_bytes
 from .prompt import STYLES
 from .vlm import Endpoint, VLMClient, VLMError, resolve
 

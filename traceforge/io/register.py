@@ -68,15 +68,6 @@ class DepthToColor:
         return out
 
 
-def register_depth(depth: np.ndarray, depth_K: np.ndarray, K: np.ndarray, color_from_depth: np.ndarray,
-                   size: tuple[int, int]) -> np.ndarray:
-    """Depth (H_d, W_d) metres in the depth camera -> (H, W) float32 metres in the colour camera.
-
-    ``size`` is the colour image's (W, H); 0 = unknown, in and out. See :class:`DepthToColor`.
-    """
-    return DepthToColor(depth_K, K, color_from_depth, depth.shape, size)(depth)
-
-
 class RegisteredDepthSource(BaseSource):
     """Wraps a source whose depth comes from its own camera (``info.extra['depth_K']``,
     ``info.extra['color_from_depth']``) and yields depth registered to the colour camera."""
