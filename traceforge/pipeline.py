@@ -116,6 +116,14 @@ def add_instructions(results: list[TripletResult], clip: Clip, cfg: Config) -> d
     return frames3
 
 
+def chunk_previews(clip: Clip, results: list[TripletResult]) -> dict[str, bytes]:
+    """The chunk's previews, of its first triplet (which spans the whole chunk)."""
+    from .preview import preview_files
+
+    r = results[0]
+    return preview_files(clip.frames, r.raw, r.meta, r.trace, r.valid)
+
+
 def process_input(
     path: Path, out_root: Path, video_id: str, cfg: Config,
     progress: Progress | None = None, should_cancel: Callable[[], bool] | None = None,
@@ -169,7 +177,7 @@ def process_input(
             t0 = time.perf_counter()
             frames3 = add_instructions(results, clip, cfg)
             t0 = timer.add("instructions", t0)
-            writer.write_chunk(n_chunks, results, frames3, clip.frames if cfg.output.previews else None)
+            writer.write_chunk(n_chunks, results, frames3, chunk_previews(clip, results) if cfg.output.previews else None)
             timer.add("write", t0)
             n_chunks += 1
             if progress:

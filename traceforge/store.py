@@ -138,19 +138,15 @@ class VideoWriter:
         self.write_file(f"{chunk['triplets'][0]}.{name}", data)
 
     def write_chunk(self, k: int, results: list[TripletResult], frames3: dict[str, tuple[int, np.ndarray]],
-                    preview_frames: np.ndarray | None = None) -> None:
-        """Chunk k's triplets, then its extras: the start/mid/end frames, and previews of its first
-        triplet (which spans the whole chunk) drawn over ``preview_frames`` when given."""
+                    extras: dict[str, bytes] | None = None) -> None:
+        """Chunk k's triplets, then its extras: the start/mid/end frames as JPEG, then ``extras``
+        (``{"preview.gif": bytes, ...}``, rendered by :func:`traceforge.preview.preview_files`)."""
         for r in results:
             self.write_triplet(k, r)
         for name, (_, rgb) in frames3.items():
             self.write_chunk_file(k, f"{name}.jpg", jpeg_bytes(rgb, self.jpeg_quality))
-        if preview_frames is not None:
-            from .preview import preview_files
-
-            r = results[0]
-            for name, data in preview_files(preview_frames, r.raw, r.meta, r.trace, r.valid).items():
-                self.write_chunk_file(k, name, data)
+        for name, data in (extras or {}).items():
+            self.write_chunk_file(k, name, data)
 
     def publish_video(self, info: SourceInfo, source: str, reason: str | None, chunking: dict[str, Any],
                       timings_s: dict[str, float], wall_s: float, config: dict[str, Any],
