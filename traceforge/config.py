@@ -110,11 +110,8 @@ class InstructionConfig:
     timeout_s: float = 60.0
     """Timeout of one request, seconds."""
     max_retries: int = 4
-    """Retries of a request after a timeout, a connection error, 408, 429 or a 5xx answer."""
-    backoff_s: float = 1.0
-    """First wait before a retry, seconds; doubled for each further retry (a Retry-After header wins)."""
-    max_backoff_s: float = 30.0
-    """Longest wait before a retry, seconds (also caps Retry-After)."""
+    """Retries of a request after a timeout, a connection error, 408, 409, 429 or a 5xx answer, by the
+    openai SDK: it waits 0.5 s doubling (at most 8 s), or what a Retry-After header says."""
     invalid_retries: int = 1
     """Times an answer that is not valid (bad JSON, missing key, over the word limit) is asked again."""
     breaker_failures: int = 3

@@ -17,6 +17,7 @@ EXTRAS = {
     "fastapi": "service",
     "uvicorn": "service",
     "psycopg": "postgres",
+    "openai": "vlm",
 }
 
 # Packages that are not on PyPI under an installable name: how to get them instead.

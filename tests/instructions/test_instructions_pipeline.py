@@ -72,7 +72,6 @@ def test_a_failing_model_never_fails_the_video(video, tmp_path):
         cfg.instructions.base_url = server.url
         cfg.instructions.model = server.model
         cfg.instructions.max_retries = 1
-        cfg.instructions.backoff_s = 0.01
         m = process_input(video, out, "clip", cfg)  # event chunks, no human instruction
     assert m["status"] == "done" and m["n_chunks"] == 2
     for c in m["triplets"]:

@@ -12,7 +12,7 @@ import pytest
 from traceforge.config import InstructionConfig
 from traceforge.instructions import write_instructions
 from traceforge.instructions.prompt import SCHEMA, STYLES, InvalidAnswer, parse_answer
-from traceforge.instructions.vlm import ENV_BASE_URL, ENV_MODEL, reset_breaker, retry_after_s
+from traceforge.instructions.vlm import ENV_BASE_URL, ENV_MODEL, reset_breaker
 
 from vlm_standin import GOOD, FakeVLMServer, Raw, Reply, Status, answer
 
@@ -42,8 +42,7 @@ def server(monkeypatch):
 
 
 def cfg_for(server, **kw) -> InstructionConfig:
-    base = dict(base_url=server.url, model=server.model, timeout_s=5.0, max_retries=2, backoff_s=0.01,
-                max_backoff_s=2.0)
+    base = dict(base_url=server.url, model=server.model, timeout_s=5.0, max_retries=2)
     base.update(kw)
     return InstructionConfig(**base)
 
@@ -59,7 +58,8 @@ def test_request_carries_three_jpegs_the_schema_the_model_and_the_key(server, fr
     assert [i["text"] for i in items] == [GOOD["imperative"], GOOD["stepwise"], GOOD["natural"], "push the box left"]
     assert info["instructions_model"] == "standin-vlm" and info["instructions_error"] is None
     (req,) = server.requests
-    assert req.headers["Authorization"] == "Bearer sk-standin-key"
+    headers = {k.lower(): v for k, v in req.headers.items()}  # HTTP header names are case-insensitive
+    assert headers["authorization"] == "Bearer sk-standin-key"
     body = req.body
     assert body["model"] == "standin-vlm"
     assert body["response_format"] == {"type": "json_schema",
@@ -83,7 +83,7 @@ def test_request_carries_three_jpegs_the_schema_the_model_and_the_key(server, fr
 def test_configuration_from_the_environment(server, frames3, monkeypatch):
     monkeypatch.setenv(ENV_BASE_URL, server.url)
     monkeypatch.setenv(ENV_MODEL, server.model)
-    items, info = write_instructions(frames3, [], InstructionConfig(backoff_s=0.01))
+    items, info = write_instructions(frames3, [], InstructionConfig())
     assert server.problems == [] and styles(items) == list(STYLES)
     assert info["instructions_model"] == server.model
 
@@ -156,19 +156,20 @@ def test_missing_keys_empty_texts_and_cut_off_answers_are_invalid(server, frames
 
 def test_429_then_success_honours_retry_after(server, frames3):
     server.script.extend([Status(429, headers={"Retry-After": "1"}), Reply(answer())])
-    items, info = write_instructions(frames3, [], cfg_for(server, backoff_s=0.01))
+    items, info = write_instructions(frames3, [], cfg_for(server))
     assert styles(items) == list(STYLES) and info["instructions_error"] is None
     assert len(server.requests) == 2
     gap = server.requests[1].time - server.requests[0].time
-    assert 0.95 <= gap < 3.0, gap  # waited what the server asked, not the 0.01 s backoff
+    assert 0.95 <= gap < 1.4, gap  # waited what the server asked, not the SDK's 0.5 s backoff
 
 
 def test_5xx_are_retried_with_backoff_then_given_up(server, frames3):
     server.script.extend([Status(500), Status(503), Reply(answer())])
-    items, info = write_instructions(frames3, [], cfg_for(server, backoff_s=0.2))
+    items, info = write_instructions(frames3, [], cfg_for(server))
     assert styles(items) == list(STYLES) and len(server.requests) == 3
     t = [r.time for r in server.requests]
-    assert 0.2 <= t[1] - t[0] < 0.35 and 0.4 <= t[2] - t[1] < 0.6, t  # 0.2 s, then twice that (+ <10 % jitter)
+    # the SDK's backoff: 0.5 s, then twice that, each less up to 25 % jitter
+    assert 0.37 <= t[1] - t[0] < 0.65 and 0.74 <= t[2] - t[1] < 1.15, t
     server.requests.clear()
     server.default = Status(502, body="bad gateway")
     items, info = write_instructions(frames3, ["keep me"], cfg_for(server, max_retries=2))
@@ -206,7 +207,7 @@ def test_unreachable_model_trips_the_breaker(frames3):
     s.bind(("127.0.0.1", 0))
     port = s.getsockname()[1]
     s.close()  # nothing listens there now
-    cfg = InstructionConfig(base_url=f"http://127.0.0.1:{port}/v1", model="m", max_retries=1, backoff_s=0.01,
+    cfg = InstructionConfig(base_url=f"http://127.0.0.1:{port}/v1", model="m", max_retries=1,
                             breaker_failures=2, breaker_cooldown_s=60)
     for _ in range(2):
         _, info = write_instructions(frames3, [], cfg)
@@ -229,8 +230,9 @@ def test_parse_answer_strips_whitespace_and_accepts_fenced_json():
         parse_answer(json.dumps(dict(GOOD, stepwise=words + " w")))
 
 
-def test_retry_after_parsing():
-    assert retry_after_s("3") == 3.0 and retry_after_s(None) is None and retry_after_s("soon") is None
-    from email.utils import formatdate
-
-    assert 8 <= retry_after_s(formatdate(time.time() + 10, usegmt=True)) <= 10
+def test_without_the_openai_package_the_error_names_the_extra_and_the_setting(server, frames3, monkeypatch):
+    monkeypatch.setitem(__import__("sys").modules, "openai", None)  # as if not installed: import fails
+    items, info = write_instructions(frames3, ["keep me"], cfg_for(server))
+    assert items == [{"style": "human", "text": "keep me"}] and server.requests == []
+    err = info["instructions_error"]
+    assert "pip install 'traceforge[vlm]'" in err and ENV_BASE_URL in err and "\n" not in err

@@ -2,11 +2,12 @@
 
 One request per chunk: the system prompt, then the three frames as base64 JPEG data URLs
 (``image_url`` content parts) with a strict JSON schema as ``response_format``
-(:mod:`traceforge.instructions.prompt`). Failures are handled here:
+(:mod:`traceforge.instructions.prompt`), sent with the ``openai`` SDK (extra ``vlm``, imported when
+a request is made, so ``import traceforge`` stays light). Failures:
 
-* timeouts, connection errors, HTTP 408, 429 and 5xx are retried ``max_retries`` times, waiting
-  ``backoff_s * 2**i`` (plus up to 10 % jitter) or what the server's ``Retry-After`` says, at most
-  ``max_backoff_s``; other HTTP errors (400, 401, 404...) are not retried;
+* timeouts, connection errors, HTTP 408, 409, 429 and 5xx are retried ``max_retries`` times by the
+  SDK, with its exponential backoff (0.5 s doubling, at most 8 s, less up to 25 % jitter) or what
+  the server's ``Retry-After`` says; other HTTP errors (400, 401, 404...) are not retried;
 * an answer that is not valid (not JSON, a key missing, over a word limit, cut off at
   ``max_tokens``) is asked again ``invalid_retries`` times, telling the model what was wrong;
 * after ``breaker_failures`` chunks in a row whose requests all failed to get through, the endpoint
@@ -14,19 +15,16 @@ One request per chunk: the system prompt, then the three frames as base64 JPEG d
   hours.
 
 Every failure ends as a :class:`VLMError` with a one-line reason; the caller records it.
-httpx is imported when a request is made, so ``import traceforge`` stays light.
 """
 
 from __future__ import annotations
 
 import base64
-import email.utils
+import json
 import logging
 import os
-import random
 import threading
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -85,24 +83,6 @@ def data_url(jpeg: bytes) -> str:
     return "data:image/jpeg;base64," + base64.b64encode(jpeg).decode("ascii")
 
 
-def retry_after_s(value: str | None) -> float | None:
-    """Seconds from a Retry-After header (delta-seconds or an HTTP date), or None."""
-    if not value:
-        return None
-    value = value.strip()
-    try:
-        return max(0.0, float(value))
-    except ValueError:
-        pass
-    try:
-        when = email.utils.parsedate_to_datetime(value)
-    except (TypeError, ValueError):
-        return None
-    if when is None:
-        return None
-    return max(0.0, when.timestamp() - time.time())
-
-
 # --- the per-process breaker -------------------------------------------------------------------
 
 _breaker_lock = threading.Lock()
@@ -158,20 +138,24 @@ def _content(body: Any) -> str:
     return content or ""
 
 
-class VLMClient:
-    """Asks one endpoint for a chunk's instructions. ``sleep`` is replaceable for tests."""
+def _sdk():
+    try:
+        import openai
+    except ImportError:
+        from ..deps import hint
 
-    def __init__(self, endpoint: Endpoint, cfg, sleep: Callable[[float], None] = time.sleep):
+        raise VLMError(f"the instruction model needs the openai package: {hint('openai')} "
+                       f"(or leave {ENV_BASE_URL} and instructions.base_url unset)", "setup") from None
+    return openai
+
+
+class VLMClient:
+    """Asks one endpoint for a chunk's instructions."""
+
+    def __init__(self, endpoint: Endpoint, cfg):
         self.ep = endpoint
         self.cfg = cfg
-        self.sleep = sleep
-        self.requests = 0
-
-    def _headers(self) -> dict[str, str]:
-        h = {"Content-Type": "application/json", "Accept": "application/json"}
-        if self.ep.api_key:
-            h["Authorization"] = f"Bearer {self.ep.api_key}"
-        return h
+        self.requests = 0  # HTTP requests sent, retries included (counted as they leave)
 
     def body(self, messages: list[dict[str, Any]]) -> dict[str, Any]:
         body: dict[str, Any] = {"model": self.ep.model, "messages": messages,
@@ -181,60 +165,54 @@ class VLMClient:
             body["response_format"] = fmt
         return body
 
-    def chat(self, client, messages: list[dict[str, Any]]) -> str:
-        """POST one chat completion, retrying what retrying can fix; the assistant's text."""
-        import httpx
-
-        c = self.cfg
-        err = ""
-        for attempt in range(c.max_retries + 1):
-            wait = None
+    def _client(self, openai):
+        def count(request) -> None:
             self.requests += 1
-            try:
-                r = client.post(self.ep.url, json=self.body(messages), headers=self._headers())
-            except httpx.TimeoutException:
-                err = f"no answer within {c.timeout_s:g} s"
-            except httpx.TransportError as e:
-                err = f"cannot connect to {self.ep.base_url} ({_snippet(str(e) or type(e).__name__, 120)})"
-            else:
-                if r.status_code == 200:
-                    try:
-                        return _content(r.json())
-                    except ValueError as e:  # json.JSONDecodeError is a ValueError
-                        if isinstance(e, prompt.InvalidAnswer):
-                            raise
-                        raise prompt.InvalidAnswer(f"the response body is not JSON: {_snippet(r.text, 80)}") from None
-                detail = _snippet(r.text) if r.text else r.reason_phrase
-                err = f"HTTP {r.status_code} from {self.ep.url}: {detail}"
-                if not (r.status_code in (408, 429) or r.status_code >= 500):
-                    raise VLMError(err, "http")
-                wait = retry_after_s(r.headers.get("retry-after"))
-            if attempt == c.max_retries:
-                break
-            if wait is None:
-                wait = c.backoff_s * 2**attempt
-                wait += random.uniform(0, 0.1 * wait)
-            wait = min(wait, c.max_backoff_s)
-            log.info("instruction model: %s; retry %d/%d in %.2f s", err, attempt + 1, c.max_retries, wait)
-            self.sleep(wait)
-        raise VLMError(f"{err} (after {c.max_retries + 1} attempt{'s' if c.max_retries else ''})", "unreachable")
+
+        http = openai.DefaultHttpxClient(event_hooks={"request": [count]}, follow_redirects=True)
+        # No key: the SDK insists on one; a server without authentication ignores the bearer token.
+        return openai.OpenAI(base_url=self.ep.base_url, api_key=self.ep.api_key or "none",
+                             timeout=self.cfg.timeout_s, max_retries=self.cfg.max_retries, http_client=http)
+
+    def chat(self, client, openai, messages: list[dict[str, Any]]) -> str:
+        """One chat completion (the SDK retries what retrying can fix); the assistant's text."""
+        c = self.cfg
+        tries = f"after {c.max_retries + 1} attempt{'s' if c.max_retries else ''}"
+        try:
+            raw = client.chat.completions.with_raw_response.create(**self.body(messages))
+        except openai.APITimeoutError:
+            raise VLMError(f"no answer within {c.timeout_s:g} s ({tries})", "unreachable") from None
+        except openai.APIConnectionError as e:
+            why = _snippet(str(e.__cause__ or e) or type(e).__name__, 120)
+            raise VLMError(f"cannot connect to {self.ep.base_url} ({why}) ({tries})", "unreachable") from None
+        except openai.APIStatusError as e:
+            r = e.response
+            err = f"HTTP {r.status_code} from {self.ep.url}: {_snippet(r.text) if r.text else r.reason_phrase}"
+            if r.status_code in (408, 409, 429) or r.status_code >= 500:
+                raise VLMError(f"{err} ({tries})", "unreachable") from None
+            raise VLMError(err, "http") from None
+        text = raw.http_response.text
+        try:
+            body = json.loads(text)
+        except ValueError:
+            raise prompt.InvalidAnswer(f"the response body is not JSON: {_snippet(text, 80)}") from None
+        return _content(body)
 
     def instructions(self, jpegs: list[bytes], human: list[str] | None = None) -> list[dict[str, str]]:
         """``[{"style", "text"}]`` for the three styles; raises :class:`VLMError`."""
-        import httpx
-
         _breaker_check(self.ep, self.cfg)
+        openai = _sdk()
         messages: list[dict[str, Any]] = [
             {"role": "system", "content": prompt.SYSTEM},
             {"role": "user", "content": prompt.user_content([data_url(j) for j in jpegs], human)},
         ]
         reached = False
         try:
-            with httpx.Client(timeout=httpx.Timeout(self.cfg.timeout_s), follow_redirects=True) as client:
+            with self._client(openai) as client:
                 for attempt in range(self.cfg.invalid_retries + 1):
                     content = None
                     try:
-                        content = self.chat(client, messages)
+                        content = self.chat(client, openai, messages)
                         reached = True
                         return prompt.parse_answer(content)
                     except prompt.InvalidAnswer as e:
@@ -248,8 +226,8 @@ class VLMClient:
                         said = [{"role": "assistant", "content": content}] if content else []
                         messages = messages[:2] + said + [{"role": "user", "content": prompt.retry_message(problem)}]
         except VLMError as e:
-            if e.kind == "http":
-                reached = True
+            if e.kind in ("http", "setup"):
+                reached = True  # not the server's absence: the breaker is for endpoints that do not answer
             raise
         finally:
             _breaker_record(self.ep, self.cfg, reached)
