@@ -107,7 +107,7 @@ def _start_server(folder: Path, workers: int, token: str) -> tuple[subprocess.Po
     cfg.write_text(json.dumps({"chunk": {"method": "fixed", "window": 16}}))
     port = _free_port()
     env = dict(os.environ, TRACEFORGE_API_TOKENS=f"bench:{token}", PYTHONPATH=str(REPO), GLOG_minloglevel="2")
-    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--data", str(folder / "data"), "--port",
+    proc = subprocess.Popen([sys.executable, "-m", "traceforge.service.cli", "serve", "--data", str(folder / "data"), "--port",
                              str(port), "--workers", str(workers), "--config", str(cfg), "--poll-s", "0.2",
                              "--no-access-log"], cwd=REPO, env=env, stdout=open(folder / "serve.log", "wb"),
                             stderr=subprocess.STDOUT)

@@ -6,7 +6,7 @@ Routes (all JSON unless noted; errors are ``{"detail": ...}``):
 - ``GET /v1/jobs`` (``status``, ``page_size``, ``page_token``), ``GET /v1/jobs/{id}``, ``.../events``
 - ``GET /v1/jobs/{id}/archive`` (tar, Range), ``.../manifest``, ``.../chunks/{k}/{file}``
 - ``DELETE /v1/jobs/{id}``, ``POST /v1/jobs/{id}:cancel``, ``POST /v1/jobs/{id}:retry``
-- ``GET /healthz``, ``GET /metrics`` (open; see :mod:`service.metrics`), ``GET /openapi.json`` (open)
+- ``GET /healthz``, ``GET /metrics`` (open; see :mod:`traceforge.service.metrics`), ``GET /openapi.json`` (open)
 """
 
 from __future__ import annotations
@@ -20,9 +20,9 @@ from pathlib import Path
 from fastapi import FastAPI
 from fastapi.responses import JSONResponse, Response
 
-from workers.jobs import JobStore
-from workers.stores import open_store
-from workers.layout import incoming_dir
+from traceforge.workers.jobs import JobStore
+from traceforge.workers.stores import open_store
+from traceforge.workers.layout import incoming_dir
 
 from .auth import Authenticator
 from .metrics import CONTENT_TYPE, render_metrics

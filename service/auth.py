@@ -12,7 +12,7 @@ import hashlib
 import hmac
 import secrets
 
-from workers.jobs import JobStore
+from traceforge.workers.jobs import JobStore
 
 TOKEN_PREFIX = "tf_"
 

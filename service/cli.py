@@ -1,6 +1,6 @@
 """Service subcommands: ``serve``, ``worker``, ``submit``, ``token``.
 
-``traceforge.cli`` adds them with :func:`add_commands`; ``python -m service.cli`` runs them alone.
+``traceforge.cli`` adds them with :func:`add_commands`; ``python -m traceforge.service.cli`` runs them alone.
 Heavy imports (uvicorn, FastAPI, the pipeline) happen inside the commands, so listing ``--help``
 stays fast and the API process never loads pipeline backends.
 """
@@ -14,8 +14,8 @@ import signal
 import sys
 from pathlib import Path
 
-from workers.jobs import DEFAULT_MAX_ATTEMPTS
-from workers.settings import _env_int, add_worker_arguments, settings_from_args
+from traceforge.workers.jobs import DEFAULT_MAX_ATTEMPTS
+from traceforge.workers.settings import _env_int, add_worker_arguments, settings_from_args
 
 from .settings import DEFAULT_MAX_UPLOAD_MB, DEFAULT_UPLOAD_IDLE_S
 
@@ -25,8 +25,8 @@ log = logging.getLogger(__name__)
 def cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
-    from workers.stores import open_store
-    from workers.supervisor import LocalWorkers
+    from traceforge.workers.stores import open_store
+    from traceforge.workers.supervisor import LocalWorkers
 
     from .app import create_app
     from .settings import ServiceSettings
@@ -65,13 +65,13 @@ def _exit_on_signal(signum: int, _frame: object) -> None:
 
 
 def cmd_worker(args: argparse.Namespace) -> int:
-    from workers.worker import run_worker
+    from traceforge.workers.worker import run_worker
 
     return run_worker(settings_from_args(args))
 
 
 def cmd_submit(args: argparse.Namespace) -> int:
-    from workers.stores import open_store
+    from traceforge.workers.stores import open_store
 
     from .submit import load_partial_config, print_summary, submit_paths, wait_batch
 
@@ -108,7 +108,7 @@ def cmd_submit(args: argparse.Namespace) -> int:
 
 
 def cmd_token(args: argparse.Namespace) -> int:
-    from workers.stores import open_store
+    from traceforge.workers.stores import open_store
 
     from .auth import create_token
     from .views import iso
@@ -195,7 +195,7 @@ def add_commands(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m service.cli", description="TraceForge job service.")
+    p = argparse.ArgumentParser(prog="python -m traceforge.service.cli", description="TraceForge job service.")
     p.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
     add_commands(p.add_subparsers(dest="command", required=True))
     return p

@@ -10,8 +10,8 @@ from fastapi import Depends, HTTPException, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
-from workers.jobs import Job, JobStore
-from workers.layout import JobPaths
+from traceforge.workers.jobs import Job, JobStore
+from traceforge.workers.layout import JobPaths
 
 from .settings import ServiceSettings
 

@@ -8,7 +8,7 @@ owners.
 
 from __future__ import annotations
 
-from workers.jobs import STATUSES, JobStore
+from traceforge.workers.jobs import STATUSES, JobStore
 
 CONTENT_TYPE = "text/plain; version=0.0.4; charset=utf-8"
 

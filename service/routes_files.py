@@ -7,7 +7,7 @@ import re
 from fastapi import APIRouter, Depends, HTTPException, Path, Request
 from fastapi.responses import FileResponse, Response
 
-from workers.jobs import SUCCEEDED, Job
+from traceforge.workers.jobs import SUCCEEDED, Job
 from traceforge.schema import MANIFEST, read_manifest
 
 from .deps import current_owner, job_paths, owned_job

@@ -14,8 +14,8 @@ from pathlib import Path
 from fastapi import APIRouter, Depends, Header, HTTPException, Query, Request
 from fastapi.responses import JSONResponse, Response
 
-from workers.jobs import TERMINAL, IdempotencyConflict, Job, NewJob, StateError
-from workers.layout import JobPaths, incoming_dir
+from traceforge.workers.jobs import TERMINAL, IdempotencyConflict, Job, NewJob, StateError
+from traceforge.workers.layout import JobPaths, incoming_dir
 
 from .deps import current_owner, in_thread, owned_job, remove_job_files, settings_of, store_of
 from .options import JobOptions, OptionsError, parse_options

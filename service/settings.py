@@ -6,7 +6,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from workers.jobs import DEFAULT_MAX_ATTEMPTS
+from traceforge.workers.jobs import DEFAULT_MAX_ATTEMPTS
 
 DEFAULT_MAX_UPLOAD_MB = 2048.0
 DEFAULT_UPLOAD_IDLE_S = 30.0

@@ -13,8 +13,8 @@ import uuid
 from pathlib import Path
 from typing import Any
 
-from workers.jobs import TERMINAL, Job, JobStore, NewJob
-from workers.layout import JobPaths
+from traceforge.workers.jobs import TERMINAL, Job, JobStore, NewJob
+from traceforge.workers.layout import JobPaths
 
 log = logging.getLogger(__name__)
 

@@ -10,7 +10,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, Field
 
-from workers.jobs import RUNNING, Job
+from traceforge.workers.jobs import RUNNING, Job
 
 Status = Literal["queued", "running", "succeeded", "failed", "canceled"]
 

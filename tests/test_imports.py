@@ -16,7 +16,7 @@ def test_the_library_never_imports_the_service_or_workers():
     """traceforge -> service -> workers -> traceforge was a cycle: the library finds the service's commands
     through an entry point and only loads them when the command line is built."""
     code = ("import sys, traceforge, traceforge.pipeline, traceforge.batch, traceforge.cli, traceforge.export.cli;"
-            "print(' '.join(m for m in sys.modules if m.split('.')[0] in ('service', 'workers')))")
+            "print(' '.join(m for m in sys.modules if m.split('.')[0] in ('service', 'workers') or m.startswith(('traceforge.service', 'traceforge.workers'))))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "", f"the library imported: {out}"
     help_text = subprocess.run([sys.executable, "-m", "traceforge.cli", "--help"], capture_output=True, text=True,
@@ -25,14 +25,14 @@ def test_the_library_never_imports_the_service_or_workers():
 
 
 def test_the_job_model_does_not_import_its_stores():
-    code = "import sys, workers.jobs; print(' '.join(m for m in sys.modules if m.startswith('workers.')))"
+    code = "import sys, traceforge.workers.jobs; print(' '.join(m for m in sys.modules if m.startswith('traceforge.workers.')))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
-    assert out == "workers.jobs", out
+    assert out == "traceforge.workers.jobs", out
 
 
 def test_schema_module_is_light():
     """The contract's models load without numpy or cv2, so the API may validate with them."""
-    code = ("import sys, traceforge.schema, workers.layout; "
+    code = ("import sys, traceforge.schema, traceforge.workers.layout; "
             "print(' '.join(m for m in ('numpy', 'cv2', 'torch') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "", f"traceforge.schema pulled in: {out}"
@@ -51,7 +51,19 @@ def test_one_video_id_rule():
 
 
 def test_job_options_models_are_light():
-    code = ("import sys, traceforge.schema_options, service.options; "
+    code = ("import sys, traceforge.schema_options, traceforge.service.options; "
             "print(' '.join(m for m in ('numpy', 'cv2', 'torch') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "", f"the job options pulled in: {out}"
+
+
+def test_every_package_folder_is_installed():
+    """pyproject.toml lists the packages (service/ and workers/ install as traceforge.service and
+    traceforge.workers): every folder with an __init__.py is in the list, and nothing else."""
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    listed = set(re.findall(r'^    "([\w.]+)",$', (root / "pyproject.toml").read_text(), re.M))
+    found = {".".join(d.relative_to(root).parts) for d in (root / "traceforge").rglob("*") if (d / "__init__.py").is_file()}
+    assert listed == {"traceforge", "traceforge.service", "traceforge.workers"} | found

@@ -1,4 +1,4 @@
-"""``python -m workers``: one worker process (what ``traceforge worker`` and ``serve`` run)."""
+"""``python -m traceforge.workers``: one worker process (what ``traceforge worker`` and ``serve`` run)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from .worker import run_worker
 def main(argv: list[str] | None = None) -> int:
     from traceforge.errors import SETUP_ERRORS
 
-    p = argparse.ArgumentParser(prog="python -m workers", description="Run one TraceForge worker.")
+    p = argparse.ArgumentParser(prog="python -m traceforge.workers", description="Run one TraceForge worker.")
     try:
         add_worker_arguments(p, standalone=True)  # flag defaults read TRACEFORGE_* variables
     except SETUP_ERRORS as e:

@@ -7,9 +7,9 @@ applies it only while the job is still ``running`` under that token, so a worker
 lost (it stalled, the job was canceled, deleted, or re-claimed by another worker) can never
 overwrite the newer state. See ``docs/service.md`` for the full queue semantics.
 
-Two implementations share the queries in :mod:`workers.sqlstore` (SQLAlchemy Core over the tables
-and migrations of :mod:`workers.schema`): SQLite (the embedded default) and PostgreSQL (many
-machines). :func:`workers.stores.open_store` picks one from a URL.
+Two implementations share the queries in :mod:`traceforge.workers.sqlstore` (SQLAlchemy Core over the tables
+and migrations of :mod:`traceforge.workers.schema`): SQLite (the embedded default) and PostgreSQL (many
+machines). :func:`traceforge.workers.stores.open_store` picks one from a URL.
 """
 
 from __future__ import annotations

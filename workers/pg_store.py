@@ -1,6 +1,6 @@
 """PostgreSQL job store (psycopg 3 through SQLAlchemy): for many API and worker processes on many machines.
 
-The same queries as SQLite (:mod:`workers.sqlstore`); claimers lock the row they take with
+The same queries as SQLite (:mod:`traceforge.workers.sqlstore`); claimers lock the row they take with
 ``FOR UPDATE SKIP LOCKED`` so concurrent workers never wait on, or take, each other's job. Times
 come from the server's clock, so worker machines' clocks need not agree.
 

@@ -1,7 +1,7 @@
 """Connection plumbing of the SQL job stores on SQLAlchemy Core: the engine (its pool), explicit
 write transactions, the database clock, and schema migrations.
 
-Statements are SQLAlchemy Core expressions over the tables of :mod:`workers.schema`, so each dialect
+Statements are SQLAlchemy Core expressions over the tables of :mod:`traceforge.workers.schema`, so each dialect
 renders its own placeholders, types and row locks (``with_for_update`` is a no-op on SQLite, whose
 write transaction already serialises writers). Connections run in autocommit mode and the store
 opens its transactions itself: SQLite takes the database write lock up front (``BEGIN IMMEDIATE``),
@@ -22,7 +22,7 @@ from . import schema
 
 
 class SqlBase:
-    """Engine, transactions and the clock; the queue itself is :class:`workers.sqlstore.SqlJobStore`."""
+    """Engine, transactions and the clock; the queue itself is :class:`traceforge.workers.sqlstore.SqlJobStore`."""
 
     NOW_SQL: str = ""  # SQL expression: the database clock in Unix seconds
     BEGIN: str = "BEGIN"
@@ -59,7 +59,7 @@ class SqlBase:
         self._rows(select(literal_column("1").label("ok")))
 
     def init_schema(self) -> None:
-        """Create or upgrade the tables (:func:`workers.schema.migrate`); safe from many processes."""
+        """Create or upgrade the tables (:func:`traceforge.workers.schema.migrate`); safe from many processes."""
         with self.engine.connect() as conn:
             schema.migrate(conn, self._begin, self._lock_for_ddl)
 

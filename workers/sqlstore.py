@@ -27,8 +27,8 @@ c_ = jobs.c
 
 
 class SqlJobStore(SqlBase, JobStore):
-    """The queue in SQL; subclasses add the engine and dialect (see :mod:`workers.sqlite_store`,
-    :mod:`workers.pg_store`)."""
+    """The queue in SQL; subclasses add the engine and dialect (see :mod:`traceforge.workers.sqlite_store`,
+    :mod:`traceforge.workers.pg_store`)."""
 
     def _insert(self, table):  # the dialect's INSERT, which knows ON CONFLICT
         raise NotImplementedError

@@ -1,5 +1,5 @@
 """Opening a job store from a URL: the factory, kept apart from the model and interface in
-:mod:`workers.jobs` so that the stores (which import :mod:`workers.jobs`) are never imported by it."""
+:mod:`traceforge.workers.jobs` so that the stores (which import :mod:`traceforge.workers.jobs`) are never imported by it."""
 
 from __future__ import annotations
 

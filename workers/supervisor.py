@@ -1,6 +1,6 @@
 """Local worker processes for ``traceforge serve``: start N, restart any that dies.
 
-Each worker is a separate ``python -m workers`` process, so a crash (or a SIGKILL) in the pipeline
+Each worker is a separate ``python -m traceforge.workers`` process, so a crash (or a SIGKILL) in the pipeline
 never takes the API down, and its job is recovered by lease expiry. A worker that keeps dying right
 after it starts is restarted with a growing delay instead of in a tight loop.
 """
@@ -41,7 +41,7 @@ class LocalWorkers:
         self._thread = threading.Thread(target=self._watch, name="worker-supervisor", daemon=True)
 
     def _spawn(self, i: int) -> None:
-        argv = [sys.executable, "-m", "workers", *worker_argv(self.settings), "--parent-pid", str(os.getpid())]
+        argv = [sys.executable, "-m", "traceforge.workers", *worker_argv(self.settings), "--parent-pid", str(os.getpid())]
         # The children log at the serve command's level: warnings, info (-v), debug (-vv).
         if self.verbose:
             argv.append("-" + "v" * min(self.verbose, 2))

@@ -59,7 +59,7 @@ def free_port() -> int:
 
 
 class Server:
-    """``python -m service.cli serve`` in a subprocess, logging to ``DATA/serve.log``."""
+    """``python -m traceforge.service.cli serve`` in a subprocess, logging to ``DATA/serve.log``."""
 
     def __init__(self, data: Path, config: Path, workers: int = 2, lease_s: float = 3.0, heartbeat_s: float = 1.0,
                  extra: list[str] | None = None):
@@ -68,7 +68,7 @@ class Server:
         self.url = f"http://127.0.0.1:{self.port}"
         data.mkdir(parents=True, exist_ok=True)
         self.log_path = data.parent / f"{data.name}-serve.log"
-        argv = [sys.executable, "-m", "service.cli", "-v", "serve", "--data", str(data), "--port", str(self.port),
+        argv = [sys.executable, "-m", "traceforge.service.cli", "-v", "serve", "--data", str(data), "--port", str(self.port),
                 "--workers", str(workers), "--config", str(config), "--lease-s", str(lease_s),
                 "--heartbeat-s", str(heartbeat_s), "--poll-s", "0.2", "--backoff-s", "0.5",
                 "--max-upload-mb", str(MAX_UPLOAD_MB), "--no-access-log", *(extra or [])]

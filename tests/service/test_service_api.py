@@ -156,7 +156,7 @@ def test_token_created_by_cli_works(server, clips):
 
     from svc_helpers import REPO
 
-    out = subprocess.run([sys.executable, "-m", "service.cli", "token", "create", "--data", str(server.data),
+    out = subprocess.run([sys.executable, "-m", "traceforge.service.cli", "token", "create", "--data", str(server.data),
                           "--name", "carol"], cwd=REPO, capture_output=True, text=True, check=True)
     token = out.stdout.strip()
     assert token.startswith("tf_") and "carol" in out.stderr
@@ -166,7 +166,7 @@ def test_token_created_by_cli_works(server, clips):
         r = upload(carol, clips["clip"])
         assert r.status_code == 202
         assert carol.get("/v1/jobs").json()["jobs"][0]["id"] == r.json()["id"]
-    listed = subprocess.run([sys.executable, "-m", "service.cli", "token", "list", "--data", str(server.data)],
+    listed = subprocess.run([sys.executable, "-m", "traceforge.service.cli", "token", "list", "--data", str(server.data)],
                             cwd=REPO, capture_output=True, text=True, check=True).stdout
     assert "carol" in listed and token not in listed
 

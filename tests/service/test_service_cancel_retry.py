@@ -73,8 +73,8 @@ def test_cancel_then_retry_never_publishes_a_torn_archive(busy_server, clips):
 def test_unwritable_job_folder_fails_at_once_and_the_worker_lives(busy_server, clips):
     """``attempts`` is a plain file, so no attempt folder can be made (as on a read-only or full disk):
     the job fails on its first claim with the reason, and the same workers go on to run the next job."""
-    from workers.jobs import NewJob
-    from workers.stores import open_store
+    from traceforge.workers.jobs import NewJob
+    from traceforge.workers.stores import open_store
 
     srv = busy_server
     job_id = uuid.uuid4().hex

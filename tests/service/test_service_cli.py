@@ -17,12 +17,12 @@ ENV = dict(os.environ, PYTHONPATH=str(REPO), GLOG_minloglevel="2")
 
 
 def _cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "service.cli", *args], cwd=REPO, env=ENV, capture_output=True,
+    return subprocess.run([sys.executable, "-m", "traceforge.service.cli", *args], cwd=REPO, env=ENV, capture_output=True,
                           text=True, timeout=timeout)
 
 
 def _worker(data, cfg, *extra: str, env: dict | None = None) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "service.cli", "worker", "--data", str(data), "--config", str(cfg),
+    return subprocess.Popen([sys.executable, "-m", "traceforge.service.cli", "worker", "--data", str(data), "--config", str(cfg),
                              "--poll-s", "0.2", "--heartbeat-s", "1", "--lease-s", "5", *extra], cwd=REPO,
                             env=env or ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
 
@@ -47,7 +47,7 @@ def test_submit_follows_the_batch(tmp_path, clips):
         _stop(w)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "2 of 2 jobs succeeded" in r.stdout and "queued 2 job(s)" in r.stderr
-    from workers.stores import open_store
+    from traceforge.workers.stores import open_store
 
     store = open_store(data)
     jobs = store.list_jobs("local")
@@ -64,10 +64,10 @@ def test_submit_no_wait_then_worker_until_idle(tmp_path, clips):
     assert r.returncode == 0, r.stderr
     ids = [line.split("\t")[0] for line in r.stdout.splitlines()]
     assert len(ids) == 2
-    w = subprocess.run([sys.executable, "-m", "service.cli", "worker", "--data", str(data), "--config",
+    w = subprocess.run([sys.executable, "-m", "traceforge.service.cli", "worker", "--data", str(data), "--config",
                         str(clips["cfg"]), "--exit-when-idle"], cwd=REPO, env=ENV, capture_output=True, timeout=120)
     assert w.returncode == 0
-    from workers.stores import open_store
+    from traceforge.workers.stores import open_store
 
     store = open_store(data)
     by_name = {j.input_name: j for j in store.list_jobs("local")}
@@ -105,15 +105,15 @@ def test_postgres_api_and_remote_workers(tmp_path, clips):
         for w in workers:
             _stop(w)
         srv.stop()
-        from workers.stores import open_store
+        from traceforge.workers.stores import open_store
 
         open_store(data, url, init=False).drop_schema()  # type: ignore[attr-defined]
 
 
 def test_api_process_stays_light():
     """The API side (app, CLI, options validation) never loads the pipeline's heavy modules."""
-    code = ("import sys, tempfile; from service.app import create_app; from service.settings import ServiceSettings; "
-            "import service.cli; from service.options import parse_options; "
+    code = ("import sys, tempfile; from traceforge.service.app import create_app; from traceforge.service.settings import ServiceSettings; "
+            "import traceforge.service.cli; from traceforge.service.options import parse_options; "
             "create_app(ServiceSettings.from_env(tempfile.mkdtemp())); parse_options(b'{\"config\": {}}'); "
             "print(sorted({m.split('.')[0] for m in sys.modules} & {'torch', 'pycolmap', 'cv2', 'av', 'numpy'}))")
     out = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=ENV, capture_output=True, text=True, check=True)
@@ -124,7 +124,7 @@ def test_sigterm_gives_the_job_back(tmp_path, clips):
     """A stand-alone worker stopped mid-job (SIGTERM) releases it: queued again, no attempt used."""
     import time
 
-    from workers.stores import open_store
+    from traceforge.workers.stores import open_store
 
     data = tmp_path / "data"
     r = _cli("submit", str(clips["long"]), "--data", str(data), "--no-wait")

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from service.upload import UPLOAD_EXTS, safe_name
+from traceforge.service.upload import UPLOAD_EXTS, safe_name
 from traceforge.io.readers import file_exts, readers
 
 

@@ -59,7 +59,7 @@ def fuzz_server(request, tmp_path_factory, clips):
     yield srv
     srv.stop()
     if url is not None:
-        from workers.stores import open_store
+        from traceforge.workers.stores import open_store
 
         open_store(data, url, init=False).drop_schema()  # type: ignore[attr-defined]
 

@@ -84,7 +84,7 @@ def test_slow_steady_body_is_accepted(idle_server, clips):
 
 @pytest.mark.parametrize("value", ["0", "-1", "nan", "inf", "soon"])
 def test_upload_idle_setting_is_checked(tmp_path, value):
-    r = subprocess.run([sys.executable, "-m", "service.cli", "serve", "--data", str(tmp_path), "--workers", "0",
+    r = subprocess.run([sys.executable, "-m", "traceforge.service.cli", "serve", "--data", str(tmp_path), "--workers", "0",
                         "--upload-idle-s", value], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "--upload-idle-s" in r.stderr and repr(value) in r.stderr, r.stderr
 

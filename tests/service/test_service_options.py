@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from service.options import JobOptions
+from traceforge.service.options import JobOptions
 from traceforge.io.errors import InputError
 from traceforge.io.sidecar import parse_sidecar
 

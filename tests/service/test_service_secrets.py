@@ -77,8 +77,8 @@ def test_job_config_outside_the_allow_list_is_422_and_reaches_no_one(server, ali
 def test_a_queued_job_with_operator_settings_is_refused_by_the_worker(server, alice, clips, listener):
     """A job stored without the API's check (an older server, a hand-written row): the worker fails it
     at once, naming the key, and calls nothing."""
-    from workers.jobs import NewJob
-    from workers.stores import open_store
+    from traceforge.workers.jobs import NewJob
+    from traceforge.workers.stores import open_store
 
     store = open_store(server.data, None)
     try:

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from workers.jobs import JobStore, NewJob
-from workers.stores import open_store
+from traceforge.workers.jobs import JobStore, NewJob
+from traceforge.workers.stores import open_store
 
 PG_URL = os.environ.get("TRACEFORGE_TEST_PG", "postgresql://postgres@127.0.0.1:5432/test")
 _pg_state: dict = {}

@@ -8,8 +8,8 @@ import threading
 import time
 from collections import Counter
 
-from workers.jobs import WorkerInfo
-from workers.stores import open_store
+from traceforge.workers.jobs import WorkerInfo
+from traceforge.workers.stores import open_store
 
 N_JOBS = 60
 

@@ -11,13 +11,13 @@ from pathlib import Path
 
 from sqlalchemy import create_engine
 
-from workers import schema
-from workers.jobs import CANCELED, FAILED, QUEUED, RUNNING, SUCCEEDED, WorkerInfo
-from workers.stores import open_store
-from workers.layout import JobPaths
-from workers.pg_store import _sqlalchemy_url, split_schema
-from workers.settings import WorkerSettings
-from workers.worker import Worker
+from traceforge.workers import schema
+from traceforge.workers.jobs import CANCELED, FAILED, QUEUED, RUNNING, SUCCEEDED, WorkerInfo
+from traceforge.workers.stores import open_store
+from traceforge.workers.layout import JobPaths
+from traceforge.workers.pg_store import _sqlalchemy_url, split_schema
+from traceforge.workers.settings import WorkerSettings
+from traceforge.workers.worker import Worker
 
 LEGACY = (Path(__file__).with_name("legacy_schema_v1.sql")).read_text()
 STATES = (QUEUED, RUNNING, SUCCEEDED, FAILED, CANCELED)

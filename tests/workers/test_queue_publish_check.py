@@ -12,8 +12,8 @@ import tarfile
 import numpy as np
 import pytest
 
-from workers.jobs import QUEUED, RUNNING, WorkerInfo
-from workers.layout import CHUNK_FILES, JobPaths, TornAttempt, finish_attempt, publish, verify_attempt
+from traceforge.workers.jobs import QUEUED, RUNNING, WorkerInfo
+from traceforge.workers.layout import CHUNK_FILES, JobPaths, TornAttempt, finish_attempt, publish, verify_attempt
 
 W = WorkerInfo("w", "h", 1)
 

@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from workers.jobs import CANCELED, FAILED, QUEUED, RUNNING, SUCCEEDED, IdempotencyConflict, StateError, WorkerInfo
+from traceforge.workers.jobs import CANCELED, FAILED, QUEUED, RUNNING, SUCCEEDED, IdempotencyConflict, StateError, WorkerInfo
 
 W1 = WorkerInfo("w1", "host-a", 101)
 W2 = WorkerInfo("w2", "host-b", 202)
@@ -203,7 +203,7 @@ def test_tokens(store):
 
 
 def test_schema_init_is_idempotent(store_url):
-    from workers.stores import open_store
+    from traceforge.workers.stores import open_store
 
     data, url = store_url
     a = open_store(data, url)
@@ -217,8 +217,8 @@ def test_a_database_from_before_triplets_gets_the_new_columns(tmp_path, new_job)
     kept with counts 0; opening it again changes nothing."""
     import sqlite3
 
-    from workers import schema
-    from workers.stores import open_store
+    from traceforge.workers import schema
+    from traceforge.workers.stores import open_store
 
     store = open_store(tmp_path)
     job = store.create_job(new_job())[0]

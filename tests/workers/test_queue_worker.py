@@ -9,10 +9,10 @@ import time
 
 import pytest
 
-from workers.jobs import CANCELED, FAILED, QUEUED, RUNNING, SUCCEEDED, NewJob, WorkerInfo
-from workers.layout import JobPaths
-from workers.settings import WorkerSettings
-from workers.worker import Worker
+from traceforge.workers.jobs import CANCELED, FAILED, QUEUED, RUNNING, SUCCEEDED, NewJob, WorkerInfo
+from traceforge.workers.layout import JobPaths
+from traceforge.workers.settings import WorkerSettings
+from traceforge.workers.worker import Worker
 
 
 def _worker(store_url, store, cfg, **kw) -> Worker:
@@ -153,7 +153,7 @@ def test_deleted_while_running_leaves_no_files(store_url, store, fast_cfg, clip_
 
 def test_job_config_merges_options(fast_cfg):
     from traceforge.config import load_config
-    from workers.worker import job_config
+    from traceforge.workers.worker import job_config
 
     cfg = job_config(load_config(fast_cfg), {"config": {"track": {"fb_max_px": 0.7}}, "tracker": "lk",
                                              "pose": "sensor"})
@@ -170,7 +170,7 @@ def test_job_config_merges_options(fast_cfg):
 def test_job_config_refuses_operator_settings(fast_cfg, config, key):
     """The worker applies the allow-list itself, whatever the queue holds."""
     from traceforge.config import ConfigError, load_config
-    from workers.worker import is_permanent, job_config
+    from traceforge.workers.worker import is_permanent, job_config
 
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")) as e:
         job_config(load_config(fast_cfg), {"config": config})
@@ -178,7 +178,7 @@ def test_job_config_refuses_operator_settings(fast_cfg, config, key):
 
 
 def test_lease_sees_cancel_between_heartbeats_and_abandons_a_stuck_pipeline(store, new_job):
-    from workers.lease import Lease
+    from traceforge.workers.lease import Lease
 
     store.create_job(new_job())
     job = store.claim(WorkerInfo("w", "h", 1), 30)
@@ -198,7 +198,7 @@ def test_lease_sees_cancel_between_heartbeats_and_abandons_a_stuck_pipeline(stor
 def test_worker_set_overrides_reach_the_base_config_and_child_workers(tmp_path, fast_cfg):
     import argparse
 
-    from workers.settings import add_worker_arguments, settings_from_args, worker_argv
+    from traceforge.workers.settings import add_worker_arguments, settings_from_args, worker_argv
 
     p = argparse.ArgumentParser()
     add_worker_arguments(p, standalone=True)
@@ -208,7 +208,7 @@ def test_worker_set_overrides_reach_the_base_config_and_child_workers(tmp_path, 
     assert s.max_jobs == 2 and s.config_set == ("chunk.window=8", "instructions.model=qwen2.5-vl")
     again = settings_from_args(p.parse_args(worker_argv(s)))  # what serve hands its local workers
     assert again.config_set == s.config_set
-    from workers.stores import open_store
+    from traceforge.workers.stores import open_store
 
     store = open_store(tmp_path)
     try:
