@@ -3,6 +3,8 @@
 import subprocess
 import sys
 
+import pytest
+
 
 def test_core_import_pulls_no_heavy_modules():
     code = ("import sys, traceforge, traceforge.pipeline, traceforge.batch, traceforge.cli, traceforge.registry;"
@@ -30,12 +32,15 @@ def test_the_job_model_does_not_import_its_stores():
     assert out == "traceforge.workers.jobs", out
 
 
-def test_schema_module_is_light():
-    """The contract's models load without numpy or cv2, so the API may validate with them."""
-    code = ("import sys, traceforge.schema, traceforge.workers.layout; "
+@pytest.mark.parametrize("modules", ["traceforge.schema, traceforge.workers.layout",
+                                     "traceforge.schema_options, traceforge.service.options"])
+def test_contract_and_job_options_models_are_light(modules):
+    """The contract's models and the job options load without numpy or cv2, so the API may validate
+    with them."""
+    code = (f"import sys, {modules}; "
             "print(' '.join(m for m in ('numpy', 'cv2', 'torch') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
-    assert out == "", f"traceforge.schema pulled in: {out}"
+    assert out == "", f"{modules} pulled in: {out}"
 
 
 def test_one_video_id_rule():
@@ -48,13 +53,6 @@ def test_one_video_id_rule():
     assert sanitize_id(long) == ("a_b" * 40)[:MAX_ID_LEN] and len(sanitize_id(long)) == 64
     ids = assign_ids([Path(f"/x/{long}.mp4"), Path(f"/y/{long}.mp4")])
     assert list(ids.values())[0] == sanitize_id(long) and all(len(v) <= 64 for v in ids.values())
-
-
-def test_job_options_models_are_light():
-    code = ("import sys, traceforge.schema_options, traceforge.service.options; "
-            "print(' '.join(m for m in ('numpy', 'cv2', 'torch') if m in sys.modules))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
-    assert out == "", f"the job options pulled in: {out}"
 
 
 def test_every_package_folder_is_installed():
