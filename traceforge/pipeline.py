@@ -6,7 +6,9 @@ frame: lift -> reference camera -> retime -> instructions -> store (one triplet 
 Chunks come from the sidecar's segments, else from ``cfg.chunk.method``. "events" needs the motion of
 every frame before any chunk is known, so it reads the source twice: a first, cheap pass at low
 resolution computes the motion signal (:mod:`traceforge.chunking.events`; it keeps no full frame),
-then the usual streaming pass assembles each chunk's frames (:func:`~traceforge.chunking.iter_clips`).
+then the usual streaming pass assembles each chunk's frames (:func:`~traceforge.chunking.clips.iter_clips`).
+The store writes what comes out (:class:`~traceforge.store.VideoWriter`: triplets, chunk extras and
+previews, the manifest).
 Every reader's ``frames()`` starts again from the first frame when called again.
 """
 
@@ -24,13 +26,13 @@ import numpy as np
 from . import geometry as geo
 from .assemble import make_triplet
 from .camera import pick_camera
-from .chunking import fixed_windows, from_segments, iter_clips
-from .chunking.events import event_chunks
-from .chunking.keyframes import jpeg_bytes, representative_frames
-from .config import VERSION, Config, ConfigError, to_dict
+from .chunking.clips import iter_clips, representative_frames
+from .chunking.segments import from_segments
+from .config import Config, ConfigError, to_dict
 from .instructions import write_instructions
 from .io import open_source
 from .io.prefetch import prefetch
+from .registry import CHUNKERS, UnknownBackend, chunker_names
 from .store import VideoWriter
 from .tracking import pick_tracker
 from .triplets import local_frames, slice_cameras, slice_tracks, stacked_queries
@@ -87,20 +89,18 @@ def plan_chunks(info: SourceInfo, cfg: Config, first_pass: Callable[[], Iterable
                 ) -> tuple[Iterable[Chunk], dict[str, Any]]:
     """The chunks of one input (sorted by start) and a summary of how they were found.
 
-    Given segments win; else ``cfg.chunk.method``: "fixed" windows, or "events", which runs the motion
-    pass over ``first_pass()`` (a fresh iteration over the whole source).
+    Given segments win; else the chunker registered as ``cfg.chunk.method``
+    (:data:`~traceforge.registry.CHUNKERS`), which may run a pass over ``first_pass()`` (a fresh
+    iteration over the whole source) before it cuts.
     """
     if info.segments:
         return from_segments(info.segments, info.instruction), {"method": "sidecar"}
-    method = cfg.chunk.method
-    if method == "fixed":
-        return fixed_windows(cfg.chunk, info.instruction), {"method": "fixed"}
-    if method == "events":
-        if first_pass is None:
-            raise ValueError("event chunking needs a first pass over the frames")
-        plan = event_chunks(first_pass(), info.fps, cfg.events, cfg.chunk, info.instruction)
-        return plan.chunks, plan.summary()
-    raise ConfigError(f"chunk.method: unknown chunker {method!r}; known: events, fixed")
+    try:
+        chunker = CHUNKERS.create(cfg.chunk.method, cfg)
+    except UnknownBackend:
+        raise ConfigError(f"chunk.method: unknown chunker {cfg.chunk.method!r}; known: "
+                          f"{', '.join(chunker_names())}") from None
+    return chunker.plan(info, first_pass)
 
 
 def add_instructions(results: list[TripletResult], clip: Clip, cfg: Config) -> dict[str, tuple[int, np.ndarray]]:
@@ -114,6 +114,14 @@ def add_instructions(results: list[TripletResult], clip: Clip, cfg: Config) -> d
         r.meta.update(info)
         r.meta["keyframes"] = {name: idx for name, (idx, _) in frames3.items()}
     return frames3
+
+
+def chunk_previews(clip: Clip, results: list[TripletResult]) -> dict[str, bytes]:
+    """The chunk's previews, of its first triplet (which spans the whole chunk)."""
+    from .preview import preview_files
+
+    r = results[0]
+    return preview_files(clip.frames, r.raw, r.meta, r.trace, r.valid)
 
 
 def process_input(
@@ -169,7 +177,7 @@ def process_input(
             t0 = time.perf_counter()
             frames3 = add_instructions(results, clip, cfg)
             t0 = timer.add("instructions", t0)
-            write_chunk(writer, n_chunks, clip, results, frames3, cfg)
+            writer.write_chunk(n_chunks, results, frames3, chunk_previews(clip, results) if cfg.output.previews else None)
             timer.add("write", t0)
             n_chunks += 1
             if progress:
@@ -177,17 +185,10 @@ def process_input(
                           "triplets": len(results), "n_3d": sum(r.mode == "3d" for r in results),
                           "frames": [clip.chunk.start, clip.chunk.end], "n_frames": info.n_frames})
         note = _check_outcome(path, info, n_chunks, saw_depth, max(decoded[0], first[0]), chunking["method"])
-        manifest = {
-            "video_id": video_id, "source": str(path) if source_name is None else source_name,
-            "status": "done", "reason": note,
-            "kind": info.kind, "fps": info.fps, "image_size": [info.width, info.height],
-            "chunking": chunking,
-            "timings_s": {k: round(v, 4) for k, v in timer.seconds.items()},
-            "wall_s": round(time.perf_counter() - t_start, 3),
-            "source_extra": _source_extra(info, source_name is not None),
-            "config": to_dict(cfg) if saved_config is None else saved_config, "version": VERSION,
-        }
-        return writer.publish(manifest)
+        return writer.publish_video(
+            info, str(path) if source_name is None else source_name, note, chunking, timer.seconds,
+            time.perf_counter() - t_start, to_dict(cfg) if saved_config is None else saved_config,
+            names_only=source_name is not None)
     except BaseException:
         writer.discard()
         raise
@@ -197,30 +198,6 @@ def process_input(
         for g in streams:
             g.close()
         source.close()
-
-
-def write_chunk(writer: VideoWriter, k: int, clip: Clip, results: list[TripletResult],
-                frames3: dict[str, tuple[int, np.ndarray]], cfg: Config) -> None:
-    """Chunk k's triplets, then its extras (start/mid/end frames, previews of its first triplet)."""
-    for r in results:
-        writer.write_triplet(k, r)
-    for name, (_, rgb) in frames3.items():
-        writer.write_chunk_file(k, f"{name}.jpg", jpeg_bytes(rgb, cfg.output.jpeg_quality))
-    if cfg.output.previews:
-        from .preview import preview_files
-
-        r = results[0]  # the chunk's first triplet spans the whole chunk
-        for name, data in preview_files(clip.frames, r.raw, r.meta, r.trace, r.valid).items():
-            writer.write_chunk_file(k, name, data)
-
-
-def _source_extra(info: SourceInfo, names_only: bool) -> dict[str, Any]:
-    """The reader's scalar notes for the manifest; with ``names_only``, paths (the sidecar's) become
-    bare file names."""
-    extra = {k: v for k, v in info.extra.items() if isinstance(v, (str, int, float, bool))}
-    if names_only and isinstance(extra.get("sidecar"), str):
-        extra["sidecar"] = Path(extra["sidecar"]).name
-    return extra
 
 
 def _timed(frames, timer: StageTimer | None, count: list[int], should_cancel: Callable[[], bool] | None = None):

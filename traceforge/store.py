@@ -19,12 +19,12 @@ from typing import Any
 import cv2
 import numpy as np
 
-from .schema import CONTRACT_VERSION, MANIFEST, MAX_ID_LEN, ChunkEntry, Manifest, TripletEntry, TripletMeta, read_manifest, \
-    sanitize_id, triplet_key
-from .types import TripletResult
+from .schema import CONTRACT_VERSION, MANIFEST, MAX_ID_LEN, ChunkEntry, Manifest, TripletEntry, TripletMeta, sanitize_id, \
+    triplet_key
+from .types import SourceInfo, TripletResult
 
 PARTIAL = ".partial"
-__all__ = ["MANIFEST", "PARTIAL", "VideoWriter", "assign_ids", "clean_partials", "read_manifest", "sanitize_id"]
+__all__ = ["PARTIAL", "VideoWriter", "assign_ids", "clean_partials"]
 
 
 def assign_ids(paths: list[Path]) -> dict[Path, str]:
@@ -61,6 +61,19 @@ def _json_default(o: Any) -> Any:
     if isinstance(o, Path):
         return str(o)
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def jpeg_bytes(rgb: np.ndarray, quality: int = 95, max_side: int = 0) -> bytes:
+    """JPEG of an RGB image, shrunk first so its long side is at most ``max_side`` (0: as is)."""
+    h, w = rgb.shape[:2]
+    if max_side and max(h, w) > max_side:
+        s = max_side / max(h, w)
+        rgb = cv2.resize(rgb, (max(1, round(w * s)), max(1, round(h * s))), interpolation=cv2.INTER_AREA)
+    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR),
+                           [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise ValueError("JPEG encoding failed")
+    return buf.tobytes()
 
 
 def encode_depth_mm(depth_m: np.ndarray) -> np.ndarray:
@@ -102,9 +115,7 @@ class VideoWriter:
         key = triplet_key(self.video_id, k, r.ref_frame)
         meta = json.loads(json.dumps(dict(r.meta, chunk=k, contract=CONTRACT_VERSION), default=_json_default))
         meta = TripletMeta.model_validate(meta).model_dump(mode="json")
-        ok, jpg = cv2.imencode(".jpg", cv2.cvtColor(r.ref_rgb, cv2.COLOR_RGB2BGR),
-                               [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
-        self.write_file(f"{key}.rgb.jpg", jpg.tobytes())
+        self.write_file(f"{key}.rgb.jpg", jpeg_bytes(r.ref_rgb, self.jpeg_quality))
         if r.ref_depth is not None:
             ok, png = cv2.imencode(".png", encode_depth_mm(r.ref_depth))
             self.write_file(f"{key}.depth.png", png.tobytes())
@@ -125,6 +136,35 @@ class VideoWriter:
         """A chunk-level extra (``start.jpg``, ``preview.gif``...): a field of the chunk's first triplet."""
         chunk = next(c for c in self.chunks if c["chunk"] == k)
         self.write_file(f"{chunk['triplets'][0]}.{name}", data)
+
+    def write_chunk(self, k: int, results: list[TripletResult], frames3: dict[str, tuple[int, np.ndarray]],
+                    extras: dict[str, bytes] | None = None) -> None:
+        """Chunk k's triplets, then its extras: the start/mid/end frames as JPEG, then ``extras``
+        (``{"preview.gif": bytes, ...}``, rendered by :func:`traceforge.preview.preview_files`)."""
+        for r in results:
+            self.write_triplet(k, r)
+        for name, (_, rgb) in frames3.items():
+            self.write_chunk_file(k, f"{name}.jpg", jpeg_bytes(rgb, self.jpeg_quality))
+        for name, data in (extras or {}).items():
+            self.write_chunk_file(k, name, data)
+
+    def publish_video(self, info: SourceInfo, source: str, reason: str | None, chunking: dict[str, Any],
+                      timings_s: dict[str, float], wall_s: float, config: dict[str, Any],
+                      names_only: bool = False) -> dict:
+        """The manifest of a processed input (what it was, how it was chunked, stage timings, the
+        saved config), published with :meth:`publish`. ``names_only``: the source's paths (its
+        sidecar's) are given as bare file names (the service publishes no server path)."""
+        from .config import VERSION
+
+        return self.publish({
+            "video_id": self.video_id, "source": source, "status": "done", "reason": reason,
+            "kind": info.kind, "fps": info.fps, "image_size": [info.width, info.height],
+            "chunking": chunking,
+            "timings_s": {k: round(v, 4) for k, v in timings_s.items()},
+            "wall_s": round(wall_s, 3),
+            "source_extra": _source_extra(info, names_only),
+            "config": config, "version": VERSION,
+        })
 
     def publish(self, manifest: dict) -> dict:
         """Write the manifest last (validated through :class:`~traceforge.schema.Manifest`), then swap
@@ -149,6 +189,15 @@ class VideoWriter:
 
     def discard(self) -> None:
         shutil.rmtree(self.stage, ignore_errors=True)
+
+
+def _source_extra(info: SourceInfo, names_only: bool) -> dict[str, Any]:
+    """The reader's scalar notes for the manifest; with ``names_only``, paths (the sidecar's) become
+    bare file names."""
+    extra = {k: v for k, v in info.extra.items() if isinstance(v, (str, int, float, bool))}
+    if names_only and isinstance(extra.get("sidecar"), str):
+        extra["sidecar"] = Path(extra["sidecar"]).name
+    return extra
 
 
 def clean_partials(out_root: Path) -> int:
