@@ -103,7 +103,7 @@ def arc_length(trace: np.ndarray, valid: np.ndarray, mode: str, K) -> float:
 
     tr = np.asarray(trace, np.float64)
     if mode == "3d" and K is not None:
-        from .foxglove import trace_xyz
+        from ..preview import trace_xyz
 
         pts = trace_xyz(tr, valid, K)
     else:

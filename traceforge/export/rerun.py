@@ -27,8 +27,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..preview import trace_xyz
 from .filters import Filters, iter_triplets
-from .foxglove import _turbo_rgba, step_times_ns, trace_xyz
+from .foxglove import _turbo_rgba, step_times_ns
 
 log = logging.getLogger(__name__)
 
