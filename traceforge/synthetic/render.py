@@ -96,7 +96,9 @@ class Sequence:
         with np.errstate(divide="ignore", invalid="ignore"):
             uv = np.stack([self.K[0, 0] * cam[:, 0] / z + self.K[0, 2], self.K[1, 1] * cam[:, 1] / z + self.K[1, 2]], -1)
         h, w = self.depth.shape[1:]
-        inside = front & (uv[..., 0] >= 0) & (uv[..., 0] <= w - 1) & (uv[..., 1] >= 0) & (uv[..., 1] <= h - 1)
+        e = 1e-6  # a pixel on the border projects to -1e-14 with some BLAS builds: still inside
+        inside = (front & (uv[..., 0] >= -e) & (uv[..., 0] <= w - 1 + e) & (uv[..., 1] >= -e)
+                  & (uv[..., 1] <= h - 1 + e))
         ui = np.clip(np.rint(np.nan_to_num(uv[..., 0])), 0, w - 1).astype(np.int64)
         vi = np.clip(np.rint(np.nan_to_num(uv[..., 1])), 0, h - 1).astype(np.int64)
         d_img = self.depth[ts[:, None], vi, ui].astype(np.float64)
