@@ -171,6 +171,9 @@ class TrackConfig:
     refind_wide_px: int = 32
     """flowlk: radius, working pixels, of the exhaustive search that re-finds a textured point neither
     prediction pinned (a long occlusion leaves the prediction far off); 0 turns it off."""
+    refind_wide_frames: int = 12
+    """flowlk: ... only for points hidden at most this many frames (at most 256 points a frame, the most
+    recently hidden first): a point gone longer is left to its prediction and the narrow re-find."""
     refind_margin: float = 0.1
     """flowlk: the wide search's best correlation must beat the best one elsewhere by this much
     (repeated texture is ambiguous, not a re-find)."""

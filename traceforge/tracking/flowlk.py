@@ -49,6 +49,7 @@ from . import _layers, _patch
 from ._frames import FrameStore, to_source, to_work, work_scale
 
 log = logging.getLogger(__name__)
+MAX_SEARCH = 256  # hidden points searched for per frame, at most
 
 
 def split_queries(queries: np.ndarray, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
@@ -100,6 +101,7 @@ class FlowLKTracker:
         for t in range(T):
             new = np.flatnonzero(qt == t)
             st.P[t, new], st.vis[t, new], st.conf[t, new] = q[new], True, 1.0
+            st.last_seen[new] = t
             act = np.flatnonzero(qt < t)
             if len(act):
                 self._step(fs, t, act, qt, q, st)
@@ -160,7 +162,12 @@ class FlowLKTracker:
         m = _patch.pick(m1, rest, m2, ~use_flow)
         # Only hidden points are searched for: one that was in view a frame ago and did not pin is
         # carried (searching for those too cost 60% of the time on fr1_rpy and made false re-finds).
-        wide = np.flatnonzero(~pin2 & ~was & (m.texture >= c.min_texture) & self._inside(pos))
+        # Only points hidden for a short while are searched for, at most MAX_SEARCH a frame (the most
+        # recently hidden first): many query grids of a long chunk hold thousands of hidden points.
+        hidden_for = t - st.last_seen[k]
+        wide = np.flatnonzero(~pin2 & ~was & (m.texture >= c.min_texture) & self._inside(pos)
+                              & (hidden_for <= c.refind_wide_frames))
+        wide = wide[np.argsort(hidden_for[wide], kind="stable")[:MAX_SEARCH]]
         if len(wide) and c.refind_wide_px > 0:
             m3, A3 = self._search(fs, t, k[wide], qt, q, pos[wide], A_new[wide], st.A_pin[k[wide]])
             pin3 = self._pinned(m3)
@@ -176,6 +183,7 @@ class FlowLKTracker:
         seen = inside & (pin2 | np.where(was, ~evidence, ~textured & ~evidence & (fitted > 0)))
         st.P[t, k], st.A[k] = pos, A_new
         st.vis[t, k] = seen
+        st.last_seen[k[seen]] = t
         st.conf[t, k] = np.where(pin2, np.clip(m2.score, 0, 1), c.carried_conf) * seen
 
     def _search(self, fs, t, idx, qt, q, pred, A, A_pin) -> tuple[_patch.Match, np.ndarray]:
@@ -311,3 +319,4 @@ class _State:
         self.A = np.tile(np.eye(2, dtype=np.float32), (N, 1, 1))
         self.A_pin = self.A.copy()  # each point's map when it was last pinned by its own texture
         self.layers: dict[int, _layers.Layers] = {}  # per query frame: the grid's motion layers
+        self.last_seen = np.zeros(N, np.int64)  # each point's last visible frame (its query frame at first)
