@@ -40,6 +40,9 @@ def rpy(tmp_path_factory):
     def run(**camera):
         cfg = Config()
         cfg.pose, cfg.chunk.method = "sensor", "fixed"  # a still desk: no motion events
+        # Scored from each chunk's first triplet: the later query grids change none of its figures
+        # (measured: identical at query stride 5 and 0), and stride 0 runs in a seventh of the time.
+        cfg.chunk.query_stride = 0
         for k, v in camera.items():
             setattr(cfg.camera, k, v)
         out = tmp_path_factory.mktemp("rpy")
