@@ -56,7 +56,7 @@ class Layers:
                 fit = self._ransac(q[mem], p[mem])
                 if fit is not None:
                     self.now[int(lab)] = fit[0]
-                    if fit[1]:
+                    if fit[1].sum() >= self.min_points:
                         self.strong.add(int(lab))
         if self.now:
             labs = np.array(sorted(self.now))
@@ -71,11 +71,10 @@ class Layers:
         else:
             rest = pinned
         if len(rest) >= self.min_points:
-            H, inl = cv2.findHomography(q[rest].astype(np.float64), p[rest].astype(np.float64), cv2.RANSAC,
-                                        self.outlier_px)
-            if H is not None and inl.sum() >= self.min_points:
-                self.label[rest[inl.ravel() > 0]] = self._next
-                self.now[self._next] = H
+            fit = self._ransac(q[rest], p[rest])
+            if fit is not None and fit[1].sum() >= self.min_points:
+                self.label[rest[fit[1]]] = self._next
+                self.now[self._next] = fit[0]
                 self.strong.add(self._next)
                 self._next += 1
         for lab, H in self.now.items():
@@ -114,11 +113,11 @@ class Layers:
         step = H1 @ np.linalg.inv(H0)  # frame t-1 -> t in image coordinates
         return np.linalg.matrix_power(step, k) @ H1
 
-    def _ransac(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, bool] | None:
+    def _ransac(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """RANSAC homography x -> y and its inlier mask, or None below 4 inliers. An existing layer is
+        fitted from as few as 4 (a blurred frame pins few points): a rough homography places hidden
+        points better than none (fr1_rpy: occlusion accuracy 0.94 against 0.88 with at least 8)."""
         H, inl = cv2.findHomography(x.astype(np.float64), y.astype(np.float64), cv2.RANSAC, self.outlier_px)
-        # An existing layer is fitted from as few as 4 inliers (a blurred frame pins few points):
-        # a rough homography places hidden points better than none (fr1_rpy: occlusion accuracy
-        # 0.94 against 0.88 with at least 8).
         if H is None or inl.sum() < 4:
             return None
-        return H, int(inl.sum()) >= self.min_points
+        return H, inl.ravel() > 0
