@@ -23,6 +23,9 @@ from traceforge.io.tum import read_tum_groundtruth, tum_frame_timestamps
 from traceforge.pipeline import process_input
 
 pytestmark = pytest.mark.real
+# The depth audit of each triplet samples every 4th pixel of every 4th row of the probed frame:
+# its residuals match those of every 2nd pixel to 0.1 mm, with the same verdicts (88 -> 51 s).
+PROBE_STEP = 4
 
 COLOR_K = [[525.0, 0.0, 320.0], [0.0, 525.0, 240.0], [0.0, 0.0, 1.0]]
 DEPTH_K = [[585.0, 0.0, 320.0], [0.0, 585.0, 240.0], [0.0, 0.0, 1.0]]
@@ -75,9 +78,9 @@ def test_redkitchen_chunks_are_metric_3d_with_accurate_poses(shared_data, tmp_pa
         res = []
         for k in list(range(8, len(frames), 8)) or [len(frames) - 1]:  # a short last triplet: its end
             d0, dt = raw_depth[int(frames[0])], raw_depth[int(frames[k])]
-            _, at_gt, fit = icp_step(d0, dt, K_d, init=gt_depth_cam[k])
+            _, at_gt, fit = icp_step(d0, dt, K_d, init=gt_depth_cam[k], step=PROBE_STEP)
             ours = np.linalg.inv(E) @ est[k] @ E if ok[k] else None
-            res.append((at_gt, fit, depth_residual(d0, dt, K_d, ours) if ours is not None else np.nan))
+            res.append((at_gt, fit, depth_residual(d0, dt, K_d, ours, step=PROBE_STEP) if ours is not None else np.nan))
         r_gt, r_fit, r_ours = np.nanmedian(np.array(res), axis=0)
         consistent.append(r_gt <= 1.5 * r_fit)
         lines.append(f"{c['key']}: rot {np.median(rot[ok]):.3f} deg, trans {100 * np.median(tr[ok]):.2f} cm; "

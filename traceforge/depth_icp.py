@@ -63,6 +63,7 @@ def icp_step(depth_prev: np.ndarray, depth_t: np.ndarray, K: np.ndarray, init: n
     return geo.invert(prev_from_t), start, float(np.median(np.abs(r)))
 
 
-def depth_residual(depth_ref, depth_t, K, t_from_ref) -> float:
-    """Median point-to-plane distance (metres) of frame t's depth mapped into the reference's."""
-    return icp_step(depth_ref, depth_t, K, init=t_from_ref, iters=0)[2]
+def depth_residual(depth_ref, depth_t, K, t_from_ref, step: int = 2) -> float:
+    """Median point-to-plane distance (metres) of frame t's depth mapped into the reference's (every
+    ``step``-th pixel of frame t)."""
+    return icp_step(depth_ref, depth_t, K, init=t_from_ref, iters=0, step=step)[2]

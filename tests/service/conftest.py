@@ -13,7 +13,8 @@ from svc_helpers import Server, upload, wait_job
 @pytest.fixture(scope="session")
 def clips(tmp_path_factory) -> dict[str, Path]:
     """160x120 mp4s ``clip`` (32 frames: 2 chunks), ``medium`` (64: 4), ``long`` (160: 10); ``cfg`` a fast
-    config (fixed 16-frame chunks)."""
+    config (fixed 16-frame chunks); ``cfg_one`` the same with one triplet per chunk (query stride 0),
+    for the tests of the queue under crashes and races, where only the job's life matters."""
     from traceforge.synthetic.render import SceneSpec, render
     from traceforge.synthetic.writers import write_video
 
@@ -25,6 +26,8 @@ def clips(tmp_path_factory) -> dict[str, Path]:
            "long": write_video(d / "long.mp4", seq.rgb, seq.fps),
            "cfg": d / "fast.json"}
     out["cfg"].write_text(json.dumps({"chunk": {"method": "fixed", "window": 16}}))
+    out["cfg_one"] = d / "fast_one.json"
+    out["cfg_one"].write_text(json.dumps({"chunk": {"method": "fixed", "window": 16, "query_stride": 0}}))
     return out
 
 

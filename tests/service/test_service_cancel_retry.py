@@ -17,7 +17,7 @@ TRIALS, BUDGET_S = 4, 150
 
 @pytest.fixture
 def busy_server(tmp_path, clips):
-    srv = Server(tmp_path / "data", clips["cfg"], workers=2, lease_s=3.0, heartbeat_s=1.0)
+    srv = Server(tmp_path / "data", clips["cfg_one"], workers=2, lease_s=3.0, heartbeat_s=1.0)
     yield srv
     srv.stop()
 

@@ -25,7 +25,7 @@ def _ppid(pid: int) -> int | None:
 
 @pytest.fixture
 def crash_server(tmp_path, clips):
-    srv = Server(tmp_path / "data", clips["cfg"], workers=2, lease_s=3.0, heartbeat_s=1.0)
+    srv = Server(tmp_path / "data", clips["cfg_one"], workers=2, lease_s=3.0, heartbeat_s=1.0)
     yield srv
     srv.stop()
 

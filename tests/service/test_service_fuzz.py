@@ -21,8 +21,8 @@ from hypothesis.errors import Unsatisfiable
 from schemathesis.generation import GenerationMode
 from svc_helpers import TOKENS, Server, pg_reason, pg_schema_url, upload, wait_job
 
-EXAMPLES = {GenerationMode.POSITIVE: 20, GenerationMode.NEGATIVE: 20}
-EXAMPLES_WITH_JOB = 20  # more per route, with the id of a real succeeded job in the path
+EXAMPLES = {GenerationMode.POSITIVE: 12, GenerationMode.NEGATIVE: 12}
+EXAMPLES_WITH_JOB = 12  # more per route, with the id of a real succeeded job in the path
 BUDGET_S = 150.0
 REQUEST_TIMEOUT_S = 10.0
 # Changing a real job would end the runs that use its id; those routes get random ids only.

@@ -64,7 +64,7 @@ def test_flowlk_on_the_hard_scene(hard):
 
 def test_moving_box_keeps_its_own_motion_behind_the_pole(hard):
     """The turning box, which the pole covers almost wholly around frame 24: its points keep the
-    box's motion layer while hidden and are searched for when it shows again. Measured 4.9 px
+    box's motion layer while hidden and are searched for when it shows again. Measured 3.6 px
     median at chunk end over its 24 points (one homography for the whole grid: 33.8 px; goal 1 px:
     the box's edge points lock onto the floor, its plain top face is carried). Where the box's own
     texture pins them (affine-warped reference), they are sub-pixel."""

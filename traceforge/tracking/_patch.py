@@ -13,6 +13,7 @@ reference from one that is covered.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -22,10 +23,14 @@ from .lk import lk_step
 BLUR = 1.5  # sigma, pixels, of the blurred score (motion blur of a few pixels barely lowers it)
 
 
+@lru_cache(maxsize=32)
 def _grid(r: int) -> np.ndarray:
+    """(S, S, 2) pixel offsets of a tile of radius r (cached, read-only: built thousands of times a clip)."""
     o = np.arange(-r, r + 1, dtype=np.float32)
     ox, oy = np.meshgrid(o, o)
-    return np.stack([ox, oy], -1)  # (S, S, 2)
+    g = np.stack([ox, oy], -1)
+    g.flags.writeable = False
+    return g
 
 
 def _maps(centres: np.ndarray, r: int, A: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -59,13 +64,16 @@ def _layout(m: np.ndarray, cols: int) -> np.ndarray:
     return m.reshape(rows, cols, s, s).transpose(0, 2, 1, 3).reshape(rows * s, cols * s)
 
 
+@lru_cache(maxsize=32)
 def _weights(h: int) -> np.ndarray:
     """Gaussian weights over a (2h+1)^2 window: the centre counts most, so an occluding edge lowers
     the score before it reaches the point."""
     o = np.arange(-h, h + 1, dtype=np.float32)
     g = np.exp(-0.5 * (o / max(0.6 * h, 1.0)) ** 2)
     w = g[:, None] * g[None]
-    return w / w.sum()
+    w /= w.sum()
+    w.flags.writeable = False
+    return w
 
 
 def _stats(p: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -93,10 +101,14 @@ class Match:
 
 
 def align(ref: np.ndarray, ref_blur: np.ndarray, q: np.ndarray, A: np.ndarray, cur: np.ndarray,
-          cur_blur: np.ndarray, pred: np.ndarray, half: int, search: int, levels: int = 1) -> Match:
+          cur_blur: np.ndarray, pred: np.ndarray, half: int, search: int, levels: int = 1,
+          min_texture: float = 0.0, blur_below: float = 1.0) -> Match:
     """Align the reference patches of ``ref`` at ``q`` (N, 2), warped by ``A``, to ``cur`` starting at
-    ``pred`` (N, 2); ``ref_blur``, ``cur_blur`` are the images blurred by :data:`BLUR` (computed once per frame). ``half``: half window of the alignment and the scores; ``search``: how far the
-    solution may move, pixels (the tiles are sized for it)."""
+    ``pred`` (N, 2); ``ref_blur``, ``cur_blur`` are the images blurred by :data:`BLUR` (computed once
+    per frame). ``half``: half window of the alignment and the scores; ``search``: how far the
+    solution may move, pixels (the tiles are sized for it). Points whose template has less texture
+    than ``min_texture`` are not aligned (``ok`` False, scored at ``pred``): LK has nothing to lock
+    onto there, and they were a third of the LK calls. ``blur_below``: see :func:`score`."""
     n = len(q)
     H, W = cur.shape[:2]
     # Templates laid out as tiles of an image the size of the frame (OpenCV's LK wants two images
@@ -108,31 +120,59 @@ def align(ref: np.ndarray, ref_blur: np.ndarray, q: np.ndarray, A: np.ndarray, c
     mx, my = _maps(q, r, Ainv)
     mx, my = _layout(mx, cols), _layout(my, cols)
     tmpl = cv2.remap(ref, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    big = (max(H, tmpl.shape[0]), max(W, tmpl.shape[1]))
-    tmpl = cv2.copyMakeBorder(tmpl, 0, big[0] - tmpl.shape[0], 0, big[1] - tmpl.shape[1], cv2.BORDER_CONSTANT)
-    img = cur if big == (H, W) else cv2.copyMakeBorder(cur, 0, big[0] - H, 0, big[1] - W, cv2.BORDER_REPLICATE)
     k = np.arange(n)
     c = np.stack([(k % cols) * s + r, (k // cols) * s + r], -1).astype(np.float32)
-    out, st, _ = lk_step(tmpl, img, c, 2 * half + 1, levels, guess=pred, iters=10, eps=0.03)
-    ok = st & np.all(np.isfinite(out), 1) & (np.abs(out - pred).max(axis=1) <= search)
-    pos = np.where(ok[:, None], out, pred)
-    t_c = tmpl[(c[:, 1, None, None] + _grid(half)[None, ..., 1]).astype(np.int64),
-               (c[:, 0, None, None] + _grid(half)[None, ..., 0]).astype(np.int64)].astype(np.float32)
+    g = _grid(half)
+    t_c = tmpl[(c[:, 1, None, None] + g[None, ..., 1]).astype(np.int64),
+               (c[:, 0, None, None] + g[None, ..., 0]).astype(np.int64)].astype(np.float32)
+    texture = _texture(t_c, half)
+    run = np.flatnonzero(texture >= min_texture)
+    ok = np.zeros(n, bool)
+    pos = np.asarray(pred, np.float32).copy()
+    if len(run):
+        big = (max(H, tmpl.shape[0]), max(W, tmpl.shape[1]))
+        tmpl = cv2.copyMakeBorder(tmpl, 0, big[0] - tmpl.shape[0], 0, big[1] - tmpl.shape[1], cv2.BORDER_CONSTANT)
+        img = cur if big == (H, W) else cv2.copyMakeBorder(cur, 0, big[0] - H, 0, big[1] - W, cv2.BORDER_REPLICATE)
+        out, st, _ = lk_step(tmpl, img, c[run], 2 * half + 1, levels, guess=pos[run], iters=10, eps=0.03)
+        ok[run] = st & np.all(np.isfinite(out), 1) & (np.abs(out - pos[run]).max(axis=1) <= search)
+        pos[run] = np.where(ok[run, None], out, pos[run])
+    m = score(ref_blur, q, Ainv, cur, cur_blur, pos, half, t_c, blur_below, texture)
+    m.ok = ok
+    return m
+
+
+def score(ref_blur: np.ndarray, q: np.ndarray, Ainv: np.ndarray, cur: np.ndarray, cur_blur: np.ndarray,
+          pos: np.ndarray, half: int, t_c: np.ndarray, blur_below: float = 1.0,
+          texture: np.ndarray | None = None) -> Match:
+    """The match of templates ``t_c`` (N, 2 half + 1, 2 half + 1: the reference patches at ``q``
+    warped by ``Ainv``'s inverse) with ``cur`` at ``pos`` (``ok`` all True). The blurred score is
+    computed only where the sharp one is below ``blur_below`` (it is only read there: a point is
+    judged covered when both are low); elsewhere it equals the sharp score."""
+    n = len(q)
     w = _weights(half)
     cur_c = mosaic(cur, pos, half).reshape(n, 2 * half + 1, 2 * half + 1).astype(np.float32)
-    blur = _weights(half + 2)
-    # Blurring then warping the reference equals warping then blurring for the mild maps used here.
-    t_b = mosaic(ref_blur, q, half + 2, Ainv).reshape(n, 2 * half + 5, -1).astype(np.float32)
-    c_b = mosaic(cur_blur, pos, half + 2).reshape(n, 2 * half + 5, -1).astype(np.float32)
+    sharp = ncc(t_c, cur_c, w)
+    blurred = sharp.copy()
+    low = np.flatnonzero(sharp < blur_below)
+    if len(low):
+        # Blurring then warping the reference equals warping then blurring for the mild maps used here.
+        t_b = mosaic(ref_blur, q[low], half + 2, Ainv[low]).reshape(len(low), 2 * half + 5, -1).astype(np.float32)
+        c_b = mosaic(cur_blur, pos[low], half + 2).reshape(len(low), 2 * half + 5, -1).astype(np.float32)
+        blurred[low] = ncc(t_b, c_b, _weights(half + 2))
+    mt, st_ = _stats(t_c, w)
+    mc, sc = _stats(cur_c, w)
+    return Match(pos=np.asarray(pos, np.float32), ok=np.ones(n, bool), score=sharp, score_blur=blurred,
+                 texture=_texture(t_c, half) if texture is None else texture, mean_change=np.abs(mc - mt),
+                 sd_rise=sc - st_)
+
+
+def _texture(t_c: np.ndarray, half: int) -> np.ndarray:
+    """Smaller structure-tensor eigenvalue (N,) of each template, grey^2 per pixel."""
     gx = 0.5 * (t_c[:, 1:-1, 2:] - t_c[:, 1:-1, :-2])
     gy = 0.5 * (t_c[:, 2:, 1:-1] - t_c[:, :-2, 1:-1])
     wi = _weights(half - 1)
     a, b, cc = (np.einsum("nij,ij->n", x, wi) for x in (gx * gx, gx * gy, gy * gy))
-    texture = 0.5 * (a + cc) - np.sqrt(0.25 * (a - cc) ** 2 + b * b)
-    mt, st_ = _stats(t_c, w)
-    mc, sc = _stats(cur_c, w)
-    return Match(pos=pos.astype(np.float32), ok=ok, score=ncc(t_c, cur_c, w), score_blur=ncc(t_b, c_b, blur),
-                 texture=texture, mean_change=np.abs(mc - mt), sd_rise=sc - st_)
+    return 0.5 * (a + cc) - np.sqrt(0.25 * (a - cc) ** 2 + b * b)
 
 
 def search(ref_blur: np.ndarray, q: np.ndarray, A: np.ndarray, cur_blur: np.ndarray, pred: np.ndarray,

@@ -248,7 +248,8 @@ class FlowLKTracker:
         for r in np.unique(qt[idx]):
             sel = np.flatnonzero(qt[idx] == r)
             parts.append(_patch.align(fs.grey(r), fs.blurred(r), q[idx[sel]], A[sel], fs.grey(t), fs.blurred(t),
-                                      safe[sel], self.cfg.half_window, search, levels))
+                                      safe[sel], self.cfg.half_window, search, levels,
+                                      min_texture=self.cfg.min_texture, blur_below=self.cfg.ncc_occluded))
             order = np.concatenate([order, sel])
         m = _patch.Match(*(np.concatenate([getattr(p, f) for p in parts])[np.argsort(order)]
                            for f in _patch.Match.__dataclass_fields__))
