@@ -5,9 +5,10 @@ OpenCV's pyramidal LK aligns a translation-only window and its Python binding ca
 template, so a patch on a surface that turns drifts. Here every point has its own 2x2 map ``A``
 (reference-frame offsets -> current-frame offsets). One ``cv2.remap`` call builds a mosaic whose
 tile k is point k's reference neighbourhood warped through ``A``; OpenCV's LK then aligns each
-tile's centre in the current frame, which is the C++ speed of LK with per-point affine templates. The zero-normalised
-cross-correlation (NCC) at the solution, at full detail and blurred, tells a point that matches its
-reference from one that is covered.
+tile's centre in the current frame, which is the C++ speed of LK with per-point affine templates.
+The zero-normalised cross-correlation (NCC) at the solution, at full detail and blurred, tells a
+point that matches its reference from one that is covered. Tile stacks stay in the mosaic's
+(rows, S, cols, S) layout throughout: statistics are read from it, no tile is copied out.
 """
 
 from __future__ import annotations
@@ -33,35 +34,53 @@ def _grid(r: int) -> np.ndarray:
     return g
 
 
-def _maps(centres: np.ndarray, r: int, A: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-    """Sampling maps (N, S, S) of tiles (S = 2 r + 1) around ``centres`` (N, 2), optionally through
-    per-point maps ``A`` (N, 2, 2) of the offsets."""
-    g = _grid(r)
-    cx = centres[:, 0, None, None].astype(np.float32)
-    cy = centres[:, 1, None, None].astype(np.float32)
-    gx, gy = g[None, ..., 0], g[None, ..., 1]
-    if A is None:
-        return cx + gx, cy + gy
-    A = A.astype(np.float32)
-    return (cx + A[:, 0, 0, None, None] * gx + A[:, 0, 1, None, None] * gy,
-            cy + A[:, 1, 0, None, None] * gx + A[:, 1, 1, None, None] * gy)
+def _per_tile(v: np.ndarray, rows: int, cols: int) -> np.ndarray:
+    """(n,) per-tile values -> (rows, 1, cols, 1), zero-padded to whole rows."""
+    out = np.zeros(rows * cols, np.float32)
+    out[:len(v)] = v
+    return out.reshape(rows, 1, cols, 1)
 
 
-def mosaic(img: np.ndarray, centres: np.ndarray, r: int, A: np.ndarray | None = None) -> np.ndarray:
-    """Tiles of ``img`` around ``centres`` stacked vertically: an (N S, S) image (bilinear, border
-    replicated)."""
-    mx, my = _maps(centres, r, A)
-    n, s = mx.shape[:2]
-    return cv2.remap(img, mx.reshape(n * s, s), my.reshape(n * s, s), cv2.INTER_LINEAR,
-                     borderMode=cv2.BORDER_REPLICATE)
-
-
-def _layout(m: np.ndarray, cols: int) -> np.ndarray:
-    """(N, S, S) tiles -> (rows S, cols S) image, row-major."""
-    n, s = m.shape[:2]
+def _maps(centres: np.ndarray, r: int, A: np.ndarray | None, cols: int) -> tuple[np.ndarray, np.ndarray]:
+    """Sampling maps (rows S, cols S) of tiles (S = 2 r + 1) around ``centres`` (N, 2), laid out
+    row-major ``cols`` to a row, optionally through per-point maps ``A`` (N, 2, 2) of the offsets.
+    Built in the layout directly: a wide mosaic remaps about 2.5x faster than a column of tiles."""
+    n, s = len(centres), 2 * r + 1
     rows = -(-n // cols)
-    m = np.concatenate([m, np.zeros((rows * cols - n, s, s), m.dtype)]) if rows * cols > n else m
-    return m.reshape(rows, cols, s, s).transpose(0, 2, 1, 3).reshape(rows * s, cols * s)
+    o = np.arange(-r, r + 1, dtype=np.float32)
+    ox, oy = o[None, None, None, :], o[None, :, None, None]
+    cx, cy = _per_tile(centres[:, 0], rows, cols), _per_tile(centres[:, 1], rows, cols)
+    if A is None:
+        mx = np.broadcast_to(cx + ox, (rows, s, cols, s))
+        my = np.broadcast_to(cy + oy, (rows, s, cols, s))
+    else:
+        a = [[_per_tile(A[:, i, j], rows, cols) for j in range(2)] for i in range(2)]
+        mx = cx + a[0][0] * ox + a[0][1] * oy
+        my = cy + a[1][0] * ox + a[1][1] * oy
+    return (np.ascontiguousarray(mx).reshape(rows * s, cols * s),
+            np.ascontiguousarray(my).reshape(rows * s, cols * s))
+
+
+def _square(n: int) -> int:
+    return max(1, int(np.ceil(np.sqrt(n))))
+
+
+def mosaic(img: np.ndarray, centres: np.ndarray, r: int, A: np.ndarray | None = None,
+           cols: int | None = None) -> np.ndarray:
+    """Tiles of ``img`` around ``centres`` (bilinear, border replicated) as a (rows, S, cols, S)
+    float32 array: tile k is ``[k // cols, :, k % cols, :]``; the padding tiles of the last row
+    are junk. Every tile statistic below reads this layout, so no tile is ever copied out."""
+    cols = cols or _square(len(centres))
+    mx, my = _maps(centres, r, A, cols)
+    s = 2 * r + 1
+    out = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return out.reshape(-1, s, cols, s).astype(np.float32)
+
+
+def _centre(t: np.ndarray, h: int) -> np.ndarray:
+    """The centre (2h+1)^2 window of every tile of a (rows, S, cols, S) stack (a view)."""
+    c = t.shape[1] // 2
+    return t[:, c - h:c + h + 1, :, c - h:c + h + 1]
 
 
 @lru_cache(maxsize=32)
@@ -76,17 +95,32 @@ def _weights(h: int) -> np.ndarray:
     return w
 
 
+def _wsum(p: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Weighted sum over each tile of a (rows, S, cols, S) stack -> (rows cols,) in tile order."""
+    return np.einsum("aibj,ij->ab", p, w).reshape(-1)
+
+
 def _stats(p: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    mu = np.einsum("nij,ij->n", p, w)
-    sd = np.sqrt(np.maximum(np.einsum("nij,ij->n", (p - mu[:, None, None]) ** 2, w), 1e-6))
-    return mu, sd
+    mu = _wsum(p, w)
+    d = p - mu.reshape(p.shape[0], 1, p.shape[2], 1)
+    return mu, np.sqrt(np.maximum(_wsum(d * d, w), 1e-6))
 
 
 def ncc(a: np.ndarray, b: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Weighted zero-normalised cross-correlation (N,) of patch stacks a, b (N, h, h)."""
+    """Weighted zero-normalised cross-correlation (rows cols,) of two tile stacks of one layout."""
     ma, sa = _stats(a, w)
     mb, sb = _stats(b, w)
-    return np.einsum("nij,nij,ij->n", a - ma[:, None, None], b - mb[:, None, None], w) / (sa * sb)
+    shape = (a.shape[0], 1, a.shape[2], 1)
+    return _wsum((a - ma.reshape(shape)) * (b - mb.reshape(shape)), w) / (sa * sb)
+
+
+def _texture(t: np.ndarray, half: int) -> np.ndarray:
+    """Smaller structure-tensor eigenvalue (rows cols,) of each (2 half + 1)^2 tile, grey^2 per pixel."""
+    gx = 0.5 * (t[:, 1:-1, :, 2:] - t[:, 1:-1, :, :-2])
+    gy = 0.5 * (t[:, 2:, :, 1:-1] - t[:, :-2, :, 1:-1])
+    wi = _weights(half - 1)
+    a, b, cc = (_wsum(x, wi) for x in (gx * gx, gx * gy, gy * gy))
+    return 0.5 * (a + cc) - np.sqrt(0.25 * (a - cc) ** 2 + b * b)
 
 
 @dataclass
@@ -108,7 +142,7 @@ def align(ref: np.ndarray, ref_blur: np.ndarray, q: np.ndarray, A: np.ndarray, c
     per frame). ``half``: half window of the alignment and the scores; ``search``: how far the
     solution may move, pixels (the tiles are sized for it). Points whose template has less texture
     than ``min_texture`` are not aligned (``ok`` False, scored at ``pred``): LK has nothing to lock
-    onto there, and they were a third of the LK calls. ``blur_below``: see :func:`score`."""
+    onto there. ``blur_below``: see :func:`score`."""
     n = len(q)
     H, W = cur.shape[:2]
     # Templates laid out as tiles of an image the size of the frame (OpenCV's LK wants two images
@@ -117,62 +151,51 @@ def align(ref: np.ndarray, ref_blur: np.ndarray, q: np.ndarray, A: np.ndarray, c
     s = 2 * r + 1
     cols = max(1, W // s)
     Ainv = np.linalg.inv(A)
-    mx, my = _maps(q, r, Ainv)
-    mx, my = _layout(mx, cols), _layout(my, cols)
+    mx, my = _maps(q, r, Ainv, cols)
     tmpl = cv2.remap(ref, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    k = np.arange(n)
-    c = np.stack([(k % cols) * s + r, (k // cols) * s + r], -1).astype(np.float32)
-    g = _grid(half)
-    t_c = tmpl[(c[:, 1, None, None] + g[None, ..., 1]).astype(np.int64),
-               (c[:, 0, None, None] + g[None, ..., 0]).astype(np.int64)].astype(np.float32)
-    texture = _texture(t_c, half)
+    t_c = _centre(tmpl.reshape(-1, s, cols, s), half).astype(np.float32)
+    texture = _texture(t_c, half)[:n]
     run = np.flatnonzero(texture >= min_texture)
     ok = np.zeros(n, bool)
     pos = np.asarray(pred, np.float32).copy()
     if len(run):
+        k = run
+        c = np.stack([(k % cols) * s + r, (k // cols) * s + r], -1).astype(np.float32)
         big = (max(H, tmpl.shape[0]), max(W, tmpl.shape[1]))
         tmpl = cv2.copyMakeBorder(tmpl, 0, big[0] - tmpl.shape[0], 0, big[1] - tmpl.shape[1], cv2.BORDER_CONSTANT)
         img = cur if big == (H, W) else cv2.copyMakeBorder(cur, 0, big[0] - H, 0, big[1] - W, cv2.BORDER_REPLICATE)
-        out, st, _ = lk_step(tmpl, img, c[run], 2 * half + 1, levels, guess=pos[run], iters=10, eps=0.03)
+        out, st, _ = lk_step(tmpl, img, c, 2 * half + 1, levels, guess=pos[run], iters=10, eps=0.03)
         ok[run] = st & np.all(np.isfinite(out), 1) & (np.abs(out - pos[run]).max(axis=1) <= search)
         pos[run] = np.where(ok[run, None], out, pos[run])
-    m = score(ref_blur, q, Ainv, cur, cur_blur, pos, half, t_c, blur_below, texture)
+    m = score(ref_blur, q, Ainv, cur, cur_blur, pos, half, t_c, cols, blur_below, texture)
     m.ok = ok
     return m
 
 
 def score(ref_blur: np.ndarray, q: np.ndarray, Ainv: np.ndarray, cur: np.ndarray, cur_blur: np.ndarray,
-          pos: np.ndarray, half: int, t_c: np.ndarray, blur_below: float = 1.0,
+          pos: np.ndarray, half: int, t_c: np.ndarray, cols: int, blur_below: float = 1.0,
           texture: np.ndarray | None = None) -> Match:
-    """The match of templates ``t_c`` (N, 2 half + 1, 2 half + 1: the reference patches at ``q``
-    warped by ``Ainv``'s inverse) with ``cur`` at ``pos`` (``ok`` all True). The blurred score is
-    computed only where the sharp one is below ``blur_below`` (it is only read there: a point is
-    judged covered when both are low); elsewhere it equals the sharp score."""
+    """The match (``ok`` all True) of templates ``t_c`` (a :func:`mosaic` stack, ``cols`` to a row,
+    of (2 half + 1)^2 tiles: the reference patches at ``q`` warped by the inverse of ``Ainv``) with
+    ``cur`` at ``pos``. The blurred score is computed only where the sharp one is below
+    ``blur_below`` (it is only read there: a point is judged covered when both are low); elsewhere
+    it equals the sharp score."""
     n = len(q)
     w = _weights(half)
-    cur_c = mosaic(cur, pos, half).reshape(n, 2 * half + 1, 2 * half + 1).astype(np.float32)
-    sharp = ncc(t_c, cur_c, w)
+    cur_c = mosaic(cur, pos, half, cols=cols)
+    sharp = ncc(t_c, cur_c, w)[:n]
     blurred = sharp.copy()
     low = np.flatnonzero(sharp < blur_below)
     if len(low):
         # Blurring then warping the reference equals warping then blurring for the mild maps used here.
-        t_b = mosaic(ref_blur, q[low], half + 2, Ainv[low]).reshape(len(low), 2 * half + 5, -1).astype(np.float32)
-        c_b = mosaic(cur_blur, pos[low], half + 2).reshape(len(low), 2 * half + 5, -1).astype(np.float32)
-        blurred[low] = ncc(t_b, c_b, _weights(half + 2))
+        t_b = mosaic(ref_blur, q[low], half + 2, Ainv[low])
+        c_b = mosaic(cur_blur, pos[low], half + 2)
+        blurred[low] = ncc(t_b, c_b, _weights(half + 2))[:len(low)]
     mt, st_ = _stats(t_c, w)
     mc, sc = _stats(cur_c, w)
     return Match(pos=np.asarray(pos, np.float32), ok=np.ones(n, bool), score=sharp, score_blur=blurred,
-                 texture=_texture(t_c, half) if texture is None else texture, mean_change=np.abs(mc - mt),
-                 sd_rise=sc - st_)
-
-
-def _texture(t_c: np.ndarray, half: int) -> np.ndarray:
-    """Smaller structure-tensor eigenvalue (N,) of each template, grey^2 per pixel."""
-    gx = 0.5 * (t_c[:, 1:-1, 2:] - t_c[:, 1:-1, :-2])
-    gy = 0.5 * (t_c[:, 2:, 1:-1] - t_c[:, :-2, 1:-1])
-    wi = _weights(half - 1)
-    a, b, cc = (np.einsum("nij,ij->n", x, wi) for x in (gx * gx, gx * gy, gy * gy))
-    return 0.5 * (a + cc) - np.sqrt(0.25 * (a - cc) ** 2 + b * b)
+                 texture=_texture(t_c, half)[:n] if texture is None else texture,
+                 mean_change=np.abs(mc - mt)[:n], sd_rise=(sc - st_)[:n])
 
 
 def search(ref_blur: np.ndarray, q: np.ndarray, A: np.ndarray, cur_blur: np.ndarray, pred: np.ndarray,
