@@ -65,3 +65,58 @@ def test_every_package_folder_is_installed():
     listed = set(re.findall(r'^    "([\w.]+)",$', (root / "pyproject.toml").read_text(), re.M))
     found = {".".join(d.relative_to(root).parts) for d in (root / "traceforge").rglob("*") if (d / "__init__.py").is_file()}
     assert listed == {"traceforge", "traceforge.service", "traceforge.workers"} | found
+
+
+def _module_imports() -> dict[str, set[str]]:
+    """Each installed module's imports of other installed modules, at module level or inside a
+    function (a lazy import that closes a cycle is still a cycle: the modules cannot be understood,
+    or moved, one without the other)."""
+    import ast
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    roots = {"traceforge": repo / "traceforge", "traceforge.service": repo / "service",
+             "traceforge.workers": repo / "workers"}
+    files = {}
+    for pkg, folder in roots.items():
+        for f in folder.rglob("*.py"):
+            parts = [p for p in f.relative_to(folder).with_suffix("").parts if p != "__init__"]
+            files[".".join([pkg, *parts])] = f
+    graph: dict[str, set[str]] = {}
+    for name, f in files.items():
+        deps = set()
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.Import):
+                deps |= {a.name for a in node.names}
+            elif isinstance(node, ast.ImportFrom):
+                if node.level:
+                    base = name.split(".")[: len(name.split(".")) - node.level + (f.name == "__init__.py")]
+                    target = ".".join(base + ([node.module] if node.module else []))
+                else:
+                    target = node.module or ""
+                subs = {f"{target}.{a.name}" for a in node.names} & files.keys()
+                deps |= subs or {target}  # `from . import prompt` needs the submodule, not the package
+        graph[name] = {d for d in deps if d in files and d != name}
+    return graph
+
+
+def test_no_module_level_import_cycle():
+    """The library, the service and the workers import each other without a cycle (issue 15: config,
+    env and learned imported each other, and the readers' discovery imported its own package)."""
+    graph = _module_imports()
+    state: dict[str, int] = {}
+    cycles: list[list[str]] = []
+
+    def visit(u: str, path: list[str]) -> None:
+        state[u] = 1
+        for v in sorted(graph[u]):
+            if state.get(v) == 1:
+                cycles.append(path[path.index(v):] + [v])
+            elif v not in state:
+                visit(v, path + [v])
+        state[u] = 2
+
+    for m in sorted(graph):
+        if m not in state:
+            visit(m, [m])
+    assert len(graph) > 50 and not cycles, [" -> ".join(c) for c in cycles]

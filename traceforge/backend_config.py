@@ -1,11 +1,19 @@
-"""Settings of individual depth/pose backends, part of :class:`traceforge.config.Config`.
+"""Settings of individual backends (the colmap backend, the learned ones), part of
+:class:`traceforge.config.Config`.
 
-Kept apart from the backends themselves so that reading a config never imports a backend.
+Kept apart from the backends themselves so that reading a config never imports a backend; it
+imports only the leaf modules :mod:`.checks` and :mod:`.env`, so no settings module imports another
+in a cycle.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import typing
+from dataclasses import dataclass, fields
+from typing import Any, Literal
+
+from .checks import ConfigError, check_value
+from .env import PREFIX, env_value
 
 
 @dataclass
@@ -92,3 +100,48 @@ class ColmapConfig:
     """Mean ZNCC below which a dense depth is dropped."""
     stereo_min_texture: float = 0.01
     """Reference patch standard deviation (0-1 grey) below which a dense depth is dropped."""
+
+
+@dataclass
+class LearnedConfig:
+    """Settings of the learned backends (environment variables ``TRACEFORGE_<FIELD>``, upper case)."""
+
+    vggt_weights: str | None = None
+    """Local VGGT checkpoint (``model.pt`` or ``.safetensors``); env ``TRACEFORGE_VGGT_WEIGHTS``."""
+    cotracker_weights: str | None = None
+    """Local CoTracker3 checkpoint; a file name containing "online" selects the online predictor.
+    Env ``TRACEFORGE_COTRACKER_WEIGHTS``."""
+    device: str = "auto"
+    """"auto" (CUDA when available, else CPU with a warning), "cuda", "cuda:1", "cpu"; env ``TRACEFORGE_DEVICE``."""
+    dtype: Literal["auto", "bfloat16", "bf16", "float16", "fp16", "float32", "fp32"] = "auto"
+    """"auto" (bf16 on Ampere+ GPUs, fp16 on older GPUs, fp32 on CPU), "bfloat16", "float16" or
+    "float32"; env ``TRACEFORGE_DTYPE``."""
+    window: int = 48
+    """Frames per VGGT forward pass (bounds GPU memory; longer chunks run in overlapping windows);
+    env ``TRACEFORGE_WINDOW``."""
+    overlap: int = 8
+    """Frames shared by consecutive VGGT windows, used to join them by a similarity fit; env
+    ``TRACEFORGE_OVERLAP``."""
+    conf_threshold: float = 1.5
+    """VGGT depth confidence (``depth_conf``, >= 1 by construction) below which depth is invalid (0);
+    env ``TRACEFORGE_CONF_THRESHOLD``."""
+    metric_sigma_px: float = 25.0
+    """Gaussian sigma, in video pixels, of the smoothed sensor/predicted depth ratio map used for
+    metric alignment; env ``TRACEFORGE_METRIC_SIGMA_PX``."""
+
+    @classmethod
+    def from_env(cls, environ: dict | None = None, base: "LearnedConfig | None" = None) -> "LearnedConfig":
+        """``base`` (the config file's values, else defaults) with the environment's values on top."""
+        hints = typing.get_type_hints(cls)
+        kw: dict[str, Any] = {} if base is None else {f.name: getattr(base, f.name) for f in fields(cls)}
+        for f in fields(cls):
+            name = PREFIX + f.name.upper()
+            kind = type(f.default) if f.default is not None else str
+            value = env_value(name, kind, None, environ)
+            if value is not None:
+                kw[f.name] = check_value(hints[f.name], value, f"environment variable {name}")
+        cfg = cls(**kw)
+        if cfg.window < 2 or not (1 <= cfg.overlap < cfg.window):
+            raise ConfigError(f"TRACEFORGE_WINDOW/TRACEFORGE_OVERLAP: need window >= 2 and 1 <= overlap < window "
+                             f"(got {cfg.window}, {cfg.overlap})")
+        return cfg

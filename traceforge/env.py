@@ -1,5 +1,5 @@
 """Settings from ``TRACEFORGE_*`` environment variables: one parser for the library, the workers and
-the API, so a bad value fails the same way everywhere, with a :class:`~traceforge.config.ConfigError`
+the API, so a bad value fails the same way everywhere, with a :class:`~traceforge.checks.ConfigError`
 that names the variable and what it should hold."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import os
 from collections.abc import Mapping
 from typing import Any
 
-from .config import ConfigError
+from .checks import ConfigError
 
 PREFIX = "TRACEFORGE_"
 _TRUE, _FALSE = ("1", "true", "yes", "on"), ("0", "false", "no", "off")

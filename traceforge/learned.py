@@ -1,7 +1,8 @@
 """Shared pieces of the learned backends (VGGT depth/pose, CoTracker3 tracking).
 
-* Settings: :class:`LearnedConfig`, built from environment variables by :meth:`LearnedConfig.from_env`
-  (``Config.learned`` holds the config-file values; the environment overrides them).
+* Settings: :class:`~traceforge.backend_config.LearnedConfig` (re-exported here), built from
+  environment variables by its ``from_env`` (``Config.learned`` holds the config-file values; the
+  environment overrides them).
 * Weights come only from a local file named by a setting; nothing is ever downloaded. A missing file
   raises :class:`MissingWeights`, naming the environment variable and where upstream publishes the
   checkpoint.
@@ -15,14 +16,13 @@ This module imports torch only inside functions, so ``import traceforge`` stays 
 from __future__ import annotations
 
 import logging
-import os
-from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any, Callable, Literal
+from typing import Any, Callable
+
+from .backend_config import LearnedConfig  # noqa: F401 (its home is the config's; re-exported)
+from .env import PREFIX as ENV_PREFIX  # noqa: F401 (re-exported)
 
 log = logging.getLogger(__name__)
-
-ENV_PREFIX = "TRACEFORGE_"
 
 # Where upstream publishes the checkpoints (text only: TraceForge never fetches them).
 UPSTREAM_WEIGHTS = {
@@ -35,58 +35,6 @@ UPSTREAM_WEIGHTS = {
 
 class MissingWeights(RuntimeError):
     """A learned backend's checkpoint is not configured or not on disk."""
-
-
-@dataclass
-class LearnedConfig:
-    """Settings of the learned backends (environment variables ``TRACEFORGE_<FIELD>``, upper case)."""
-
-    vggt_weights: str | None = None
-    """Local VGGT checkpoint (``model.pt`` or ``.safetensors``); env ``TRACEFORGE_VGGT_WEIGHTS``."""
-    cotracker_weights: str | None = None
-    """Local CoTracker3 checkpoint; a file name containing "online" selects the online predictor.
-    Env ``TRACEFORGE_COTRACKER_WEIGHTS``."""
-    device: str = "auto"
-    """"auto" (CUDA when available, else CPU with a warning), "cuda", "cuda:1", "cpu"; env ``TRACEFORGE_DEVICE``."""
-    dtype: Literal["auto", "bfloat16", "bf16", "float16", "fp16", "float32", "fp32"] = "auto"
-    """"auto" (bf16 on Ampere+ GPUs, fp16 on older GPUs, fp32 on CPU), "bfloat16", "float16" or
-    "float32"; env ``TRACEFORGE_DTYPE``."""
-    window: int = 48
-    """Frames per VGGT forward pass (bounds GPU memory; longer chunks run in overlapping windows);
-    env ``TRACEFORGE_WINDOW``."""
-    overlap: int = 8
-    """Frames shared by consecutive VGGT windows, used to join them by a similarity fit; env
-    ``TRACEFORGE_OVERLAP``."""
-    conf_threshold: float = 1.5
-    """VGGT depth confidence (``depth_conf``, >= 1 by construction) below which depth is invalid (0);
-    env ``TRACEFORGE_CONF_THRESHOLD``."""
-    metric_sigma_px: float = 25.0
-    """Gaussian sigma, in video pixels, of the smoothed sensor/predicted depth ratio map used for
-    metric alignment; env ``TRACEFORGE_METRIC_SIGMA_PX``."""
-
-    @classmethod
-    def from_env(cls, environ: dict | None = None, base: "LearnedConfig | None" = None) -> "LearnedConfig":
-        """``base`` (the config file's values, else defaults) with the environment's values on top."""
-        import typing
-
-        from .config import check_value
-        from .env import env_value
-
-        hints = typing.get_type_hints(cls)
-        kw: dict[str, Any] = {} if base is None else {f.name: getattr(base, f.name) for f in fields(cls)}
-        for f in fields(cls):
-            name = ENV_PREFIX + f.name.upper()
-            kind = type(f.default) if f.default is not None else str
-            value = env_value(name, kind, None, environ)
-            if value is not None:
-                kw[f.name] = check_value(hints[f.name], value, f"environment variable {name}")
-        cfg = cls(**kw)
-        if cfg.window < 2 or not (1 <= cfg.overlap < cfg.window):
-            from .config import ConfigError
-
-            raise ConfigError(f"TRACEFORGE_WINDOW/TRACEFORGE_OVERLAP: need window >= 2 and 1 <= overlap < window "
-                             f"(got {cfg.window}, {cfg.overlap})")
-        return cfg
 
 
 def weights_path(value: str | None, env_var: str, kind: str) -> Path:

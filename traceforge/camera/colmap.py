@@ -12,7 +12,6 @@ points is 1. See docs/colmap.md.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
 
 import cv2
 import numpy as np

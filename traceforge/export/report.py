@@ -72,7 +72,6 @@ def collect(out_root: Path | str, filters: Filters | None = None,
     out_root = Path(out_root)
     link = link or (lambda vid, key, fld: f"{vid}/{key}.{fld}")
     triplets = list(iter_triplets(out_root, None, stats=True))
-    folders = sorted({t.folder for t in triplets}, key=lambda p: p.name)
     manifests = {}
     single = (out_root / "manifest.json").exists()
     for p in [out_root] if single else sorted(d for d in out_root.iterdir() if d.is_dir() and not d.name.startswith(".")):

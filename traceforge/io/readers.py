@@ -50,9 +50,8 @@ def readers() -> list[Reader]:
     global _loaded
     if not _loaded:
         _loaded = True
-        import traceforge.io as pkg
-
-        for mod in pkgutil.iter_modules(pkg.__path__):
+        # The modules beside this one (not ``traceforge.io.__path__``: the package imports this module).
+        for mod in pkgutil.iter_modules([str(Path(__file__).parent)]):
             if not mod.name.startswith("_"):
                 importlib.import_module(f"traceforge.io.{mod.name}")
     return sorted(_READERS.values(), key=lambda r: (r.order, r.kind))

@@ -77,7 +77,6 @@ class LKTracker:
         NaN and vis False. All live points are tracked together, one LK call per frame pair, so the
         pyramids of a frame are built once however many query frames there are.
         """
-        c = self.cfg
         pyr = pyr[start:end]
         T = len(pyr)
         H, W = pyr[0].shape[:2]
