@@ -1,6 +1,6 @@
 """One prepared check of the learned backends on a GPU machine.
 
-Reports, for each learned backend (VGGT depth/pose, CoTracker3 tracking), the time per chunk of 32,
+Reports, for each learned backend (VGGT camera, CoTracker3 tracking), the time per chunk of 32,
 64 and 128 frames and the peak GPU memory, through the TraceForge adapters (preprocessing, windows,
 mapping back included). Weights come from TRACEFORGE_VGGT_WEIGHTS / TRACEFORGE_COTRACKER_WEIGHTS;
 where those are absent the networks get RANDOM weights (timing and memory are the same, results are

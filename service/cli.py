@@ -175,7 +175,7 @@ def add_commands(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser
     sub.add_argument("paths", nargs="+", type=Path, help="video, .mcap, image/TUM folder, or a folder of them")
     _data_db(sub)
     sub.add_argument("--no-wait", action="store_true", help="queue and exit (prints job ids)")
-    sub.add_argument("--pose", help="depth/pose backend for these jobs")
+    sub.add_argument("--pose", help="camera backend for these jobs")
     sub.add_argument("--tracker", help="tracker for these jobs")
     sub.add_argument("--config", type=Path, help="partial pipeline config for these jobs (JSON or TOML)")
     sub.add_argument("--max-attempts", type=int, default=DEFAULT_MAX_ATTEMPTS, help="attempts per job")

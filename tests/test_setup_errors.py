@@ -65,7 +65,7 @@ def test_tracker_without_its_weights(clip, tmp_path):
 
 @pytest.mark.parametrize("args,needle", [
     (["--tracker", "kalman"], "unknown tracker backend 'kalman'; known:"),
-    (["--pose", "lidar"], "unknown depth/pose backend 'lidar'; known:"),
+    (["--pose", "lidar"], "unknown camera backend 'lidar'; known:"),
 ])
 def test_unknown_backend(clip, tmp_path, args, needle):
     assert needle in _one_line(_run(["process", str(clip), "--out", "o", *args], tmp_path))

@@ -18,7 +18,7 @@ from .env import PREFIX, env_value
 
 @dataclass
 class ColmapConfig:
-    """RGB-only structure from motion (the "colmap" depth/pose backend)."""
+    """RGB-only structure from motion (the "colmap" camera backend)."""
 
     downscale: int = -1
     """Feature tracks run at 1/2^k resolution; -1: full resolution up to 400 px long side, else half."""

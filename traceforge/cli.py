@@ -133,7 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="override one config field, e.g. --set chunk.window=32 --set track.fb_max_px=0.5 "
                          "(repeatable; applied over --config; values are JSON when they parse)")
-    pr.add_argument("--pose", help="depth/pose backend: auto, sensor, colmap, vggt, or none for 2D only (see `traceforge backends`)")
+    pr.add_argument("--pose", help="camera backend: auto, sensor, colmap, vggt, or none for 2D only (see `traceforge backends`)")
     pr.add_argument("--tracker", help="tracker: auto, flowlk, lk, cotracker3 (see `traceforge backends`)")
     pr.add_argument("--chunking", choices=chunker_names(),
                     help="chunks without sidecar segments: motion events (default) or fixed windows of chunk.window frames")
@@ -146,7 +146,7 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--previews", action="store_true", help="write per-chunk previews (overlay mp4/GIF, 3D trace PNG)")
     pr.set_defaults(func=cmd_process)
 
-    b = sub.add_parser("backends", help="list depth/pose and tracker backends and what they need")
+    b = sub.add_parser("backends", help="list camera and tracker backends and what they need")
     b.set_defaults(func=cmd_backends)
 
     c = sub.add_parser("config", help="print the resolved configuration")

@@ -42,7 +42,7 @@ class ChunkConfig:
     """A query frame ``f`` after the chunk's start makes a triplet only while ``end - f`` is at least this
     many frames (the chunk's first frame always makes one)."""
     context_frames: int = 16
-    """Frames after a chunk's end decoded with it and given to depth/pose backends that look beyond the
+    """Frames after a chunk's end decoded with it and given to camera backends that look beyond the
     chunk (colmap: more parallax for a chunk in which the camera moves little); 0: the chunk alone."""
 
 
@@ -206,7 +206,7 @@ class TrackConfig:
 
 
 @dataclass
-class PoseConfig:
+class CameraConfig:
     """Depth and camera pose estimation and its quality gates."""
 
     depth_min: float = 0.1
@@ -301,7 +301,7 @@ class Config:
     """Language instructions."""
     track: TrackConfig = field(default_factory=TrackConfig)
     """Tracking."""
-    camera: PoseConfig = field(default_factory=PoseConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
     """Depth and pose."""
     retime: RetimeConfig = field(default_factory=RetimeConfig)
     """Retiming."""

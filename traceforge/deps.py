@@ -60,7 +60,7 @@ def import_pycolmap() -> ModuleType:
     would flood the progress display. ``traceforge -vv`` (debug logging) keeps it."""
     import logging
 
-    pycolmap = require("pycolmap", "the colmap depth/pose backend")
+    pycolmap = require("pycolmap", "the colmap camera backend")
     if not logging.getLogger("traceforge").isEnabledFor(logging.DEBUG):
         try:
             pycolmap.logging.minloglevel = pycolmap.logging.Level.WARNING.value

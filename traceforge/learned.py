@@ -1,4 +1,4 @@
-"""Shared pieces of the learned backends (VGGT depth/pose, CoTracker3 tracking).
+"""Shared pieces of the learned backends (VGGT camera, CoTracker3 tracking).
 
 * Settings: :class:`~traceforge.backend_config.LearnedConfig` (re-exported here), built from
   environment variables by its ``from_env`` (``Config.learned`` holds the config-file values; the

@@ -97,7 +97,7 @@ class Registry(Generic[T]):
         return [e for e in self.entries() if e.auto_priority is not None and not e.missing()]
 
 
-CAMERAS: Registry = Registry("depth/pose", "traceforge.camera")
+CAMERAS: Registry = Registry("camera", "traceforge.camera")
 TRACKERS: Registry = Registry("tracker", "traceforge.tracking")
 # A chunker's ``plan(info, first_pass)`` returns (chunks sorted by start, summary with "method");
 # ``first_pass()`` is a fresh iteration over the source, for chunkers that look at every frame first.

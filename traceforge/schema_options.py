@@ -50,7 +50,7 @@ class DepthCamera(_Strict):
 class JobOptions(_Strict):
     """How to process one upload. Every field is optional."""
 
-    pose: str | None = Field(None, pattern=_NAME, description="depth/pose backend (default: auto)")
+    pose: str | None = Field(None, pattern=_NAME, description="camera backend (default: auto)")
     tracker: str | None = Field(None, pattern=_NAME, description="tracker backend (default: auto)")
     intrinsics: Intrinsics | None = None
     depth_camera: DepthCamera | None = None

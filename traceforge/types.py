@@ -118,7 +118,7 @@ class Tracks:
 
 @dataclass
 class Cameras:
-    """Depth and camera motion of one clip, as a depth/pose backend estimated them.
+    """Depth and camera motion of one clip, as a camera backend estimated them.
 
     ``ok`` False means the backend could not give reliable 3D: the chunk becomes 2D with ``reason``.
     """

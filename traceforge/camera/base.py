@@ -1,4 +1,4 @@
-"""The depth/pose backend interface and the choice between backends."""
+"""The camera backend interface and the choice between backends."""
 
 from __future__ import annotations
 
@@ -52,4 +52,4 @@ def pick_camera(cfg: Config, info: SourceInfo) -> tuple[CameraBackend | None, st
         if why is None:
             return entry.cls(cfg), None
         reasons.append(f"{entry.name}: {why}")
-    return None, "no depth/pose backend suits this input (" + "; ".join(reasons) + ")"
+    return None, "no camera backend suits this input (" + "; ".join(reasons) + ")"
