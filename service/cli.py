@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
 import signal
 import sys
 from pathlib import Path
 
+from traceforge.env import env_value
 from traceforge.workers.jobs import DEFAULT_MAX_ATTEMPTS
 from traceforge.workers.settings import _env_int, add_worker_arguments, settings_from_args
 
@@ -146,7 +146,7 @@ def _positive_float(raw: str | float) -> float:
 
 def _data_db(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", type=Path, required=True, help="data folder")
-    p.add_argument("--db", default=os.environ.get("TRACEFORGE_DB") or None,
+    p.add_argument("--db", default=env_value("TRACEFORGE_DB", str),
                    help="job store URL (postgresql://...) [env TRACEFORGE_DB; default: SQLite in DATA]")
 
 
@@ -160,7 +160,7 @@ def add_commands(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser
     s.add_argument("--workers", type=int, default=1, help="local worker processes, restarted if they die (default 1)")
     s.add_argument("--max-upload-mb", type=float, default=DEFAULT_MAX_UPLOAD_MB, help="upload size limit, MiB")
     s.add_argument("--upload-idle-s", type=_positive_float,
-                   default=os.environ.get("TRACEFORGE_UPLOAD_IDLE_S", "").strip() or DEFAULT_UPLOAD_IDLE_S,
+                   default=str(env_value("TRACEFORGE_UPLOAD_IDLE_S", float, DEFAULT_UPLOAD_IDLE_S)),
                    help="abandon an upload whose body sends nothing for this long, 400 "
                         "[env TRACEFORGE_UPLOAD_IDLE_S; default %(default)s]")
     s.add_argument("--max-attempts", type=int, default=DEFAULT_MAX_ATTEMPTS, help="attempts per job (default 3)")

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from traceforge.env import env_value
 from traceforge.workers.jobs import DEFAULT_MAX_ATTEMPTS
 
 DEFAULT_MAX_UPLOAD_MB = 2048.0
@@ -39,5 +39,5 @@ class ServiceSettings:
     def from_env(cls, data_dir: Path, db_url: str | None = None, **kw: object) -> "ServiceSettings":
         s = cls(data_dir=Path(data_dir), db_url=db_url, **kw)  # type: ignore[arg-type]
         if s.api_tokens_env is None:
-            s.api_tokens_env = os.environ.get("TRACEFORGE_API_TOKENS", "")
+            s.api_tokens_env = env_value("TRACEFORGE_API_TOKENS", str, "")
         return s

@@ -7,24 +7,21 @@ without editing command lines; a flag given on the command line wins.
 from __future__ import annotations
 
 import argparse
-import os
 import socket
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from traceforge.env import env_value
+
 from .jobs import DEFAULT_HEARTBEAT_S, DEFAULT_LEASE_S
 
 
 def _env_float(name: str, default: float) -> float:
-    from traceforge.env import env_value
-
     return env_value(name, float, default)
 
 
 def _env_int(name: str, default: int) -> int:
-    from traceforge.env import env_value
-
     return env_value(name, int, default)
 
 
@@ -77,7 +74,7 @@ def add_worker_arguments(p: argparse.ArgumentParser, with_data: bool = True, sta
     ``traceforge serve``, declared once here."""
     if with_data:
         p.add_argument("--data", type=Path, required=True, help="data folder (shared storage with several machines)")
-        p.add_argument("--db", default=os.environ.get("TRACEFORGE_DB") or None,
+        p.add_argument("--db", default=env_value("TRACEFORGE_DB", str),
                        help="job store URL: postgresql://user@host/db[?schema=NAME] [env TRACEFORGE_DB; "
                             "default: SQLite in DATA]")
     p.add_argument("--config", type=Path, help="base pipeline config for the jobs (JSON or TOML)")
