@@ -184,6 +184,10 @@ class TrackConfig:
     """flowlk: correlation with the warped reference above which the aligned position wins."""
     ncc_occluded: float = 0.4
     """flowlk: a textured point matching its reference below this, sharp and blurred, is occluded."""
+    ncc_centre_back: float = 0.85
+    """flowlk: a hidden textured point whose centre window (7x7) matches its reference at least this
+    well at its model position is visible again, though its whole window does not match (a nearby
+    edge covers part of it); it counts as carried (``carried_conf``). 1.01 turns this off."""
     flat_mean_change: float = 60.0
     """flowlk: a texture-poor patch whose mean grey level moved by more than this is covered."""
     flat_sd_rise: float = 30.0

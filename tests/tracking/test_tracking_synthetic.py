@@ -51,12 +51,15 @@ def test_flowlk_on_the_hard_scene(hard):
     assert np.percentile(err[pinned], 90) <= 1.0  # points held by their own texture: 0.5 px
     assert np.median(err[both & ~pinned]) > np.median(err[pinned])  # conf tells the two apart
     agree = (tr.vis == gt["vis"]).mean()
-    assert agree >= 0.93  # measured 0.944, one homography 0.923 (goal 0.95; the plain walls' carried points cost most)
+    # Measured 0.948 (re-found by the centre window as well), 0.944 without it, one homography 0.923
+    # (goal 0.95). What is left is mostly points the ground truth calls visible, at the right place
+    # (0.3 px), whose patch a nearby edge still covers.
+    assert agree >= 0.94
     found, n = reappeared(tr, gt)
-    # Measured 0.65, one homography 0.62 (goal 0.90). Textured points are re-found 85% of the
-    # time; points on the plain walls (a fifth of the events) are carried 5-15 px off before the
-    # pole reaches them, and with no texture of their own nothing can re-find them.
-    assert n > 100 and found / n >= 0.62
+    # Measured 0.67 (0.65 without the centre window, one homography 0.62; goal 0.90). Points on the
+    # plain walls (a fifth of the events) are carried 5-15 px off before the pole reaches them, and
+    # with no texture of their own nothing can re-find them.
+    assert n > 100 and found / n >= 0.65
     lk = TRACKERS.create("lk", Config()).track(clip, q)
     assert tr.vis[gt["vis"]].mean() >= lk.vis[gt["vis"]].mean() + 0.4  # 0.93 against 0.41
     assert reappeared(lk, gt)[0] < found

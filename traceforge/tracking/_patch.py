@@ -22,6 +22,9 @@ import numpy as np
 from .lk import lk_step
 
 BLUR = 1.5  # sigma, pixels, of the blurred score (motion blur of a few pixels barely lowers it)
+# Half side of the centre window of ``score_centre``: a point whose centre shows but whose window is
+# half covered by a nearby edge (an object passed in front of its neighbourhood) still matches there.
+CENTRE = 3
 
 
 @lru_cache(maxsize=32)
@@ -129,6 +132,7 @@ class Match:
     ok: np.ndarray  # (N,) LK converged inside its tile
     score: np.ndarray  # (N,) NCC with the warped reference at full detail
     score_blur: np.ndarray  # (N,) the same after blurring both (robust to motion blur)
+    score_centre: np.ndarray  # (N,) the sharp score over the centre window only (CENTRE px each side)
     texture: np.ndarray  # (N,) smaller structure-tensor eigenvalue of the template (grey^2 / px)
     mean_change: np.ndarray  # (N,) |mean grey level - the reference's|
     sd_rise: np.ndarray  # (N,) grey-level spread minus the reference's
@@ -191,9 +195,11 @@ def score(ref_blur: np.ndarray, q: np.ndarray, Ainv: np.ndarray, cur: np.ndarray
         t_b = mosaic(ref_blur, q[low], half + 2, Ainv[low])
         c_b = mosaic(cur_blur, pos[low], half + 2)
         blurred[low] = ncc(t_b, c_b, _weights(half + 2))[:len(low)]
+    centre = ncc(_centre(t_c, CENTRE), _centre(cur_c, CENTRE), _weights(CENTRE))[:n]
     mt, st_ = _stats(t_c, w)
     mc, sc = _stats(cur_c, w)
     return Match(pos=np.asarray(pos, np.float32), ok=np.ones(n, bool), score=sharp, score_blur=blurred,
+                 score_centre=centre,
                  texture=_texture(t_c, half)[:n] if texture is None else texture,
                  mean_change=np.abs(mc - mt)[:n], sd_rise=(sc - st_)[:n])
 

@@ -25,7 +25,9 @@ Per frame t and point (all steps batched over the points; the README's tracker s
    behind an occluder, whose layer goes on at constant velocity). It is aligned there with a wider
    search, and a hidden textured point is also searched for exhaustively within ``refind_wide_px``
    (after a long occlusion the prediction can be far off). A point that is not visible comes back as
-   soon as it matches its reference (or, texture-poor, as soon as its patch looks like itself again).
+   soon as it matches its reference (or, texture-poor, as soon as its patch looks like itself again),
+   or when its centre window alone matches while its neighbours on the layer hold (an edge nearby
+   still covers part of its window).
 6. **Mesh.** Each point's affine map is refitted to its nearest pinned neighbours on its layer
    (reference -> frame t), so templates follow rotation and foreshortening without the drift of
    chained Jacobians.
@@ -50,6 +52,7 @@ from ._frames import FrameStore, to_source, to_work, work_scale
 
 log = logging.getLogger(__name__)
 MAX_SEARCH = 256  # hidden points searched for per frame, at most
+BACK_NEIGHBOURS = 0.35  # pinned fraction of its layer neighbours a point re-found by its centre needs
 
 
 def split_queries(queries: np.ndarray, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
@@ -177,14 +180,41 @@ class FlowLKTracker:
         textured = m.texture >= c.min_texture
         evidence = np.where(textured, (m.score < c.ncc_occluded) & (m.score_blur < c.ncc_occluded),
                             (m.mean_change > c.flat_mean_change) | (m.sd_rise > c.flat_sd_rise))
+        # A hidden textured point whose centre window matches though its whole window does not (a
+        # nearby edge covers part of it) is back, carried, where its layer was fitted in this frame and
+        # enough of its neighbours on the layer are pinned. Without that last condition a few false
+        # re-finds under fr1_rpy's fast turns pinned later and dragged their layer (at chunk end 0.62
+        # -> 0.47 on its fastest chunk); with it fr1_rpy is unchanged and the synthetic scene's
+        # visibility agreement goes 0.944 -> 0.948, re-found 0.65 -> 0.67.
+        back = (~pin2 & ~was & textured & (m.score_centre >= c.ncc_centre_back) & (fitted > 0)
+                & np.all(np.isfinite(m_pred), 1))
+        back[back] = self._surroundings_held(st, t, k[back], qt, q) >= BACK_NEIGHBOURS
+        pos = np.where((back & m.ok)[:, None], m.pos, pos)
         inside = self._inside(pos)
         # A hidden texture-poor point comes back unpinned only where its layer was fitted in this
         # frame: a layer carried on at constant velocity is a guess, not evidence of where it is.
-        seen = inside & (pin2 | np.where(was, ~evidence, ~textured & ~evidence & (fitted > 0)))
+        seen = inside & (pin2 | back | np.where(was, ~evidence, ~textured & ~evidence & (fitted > 0)))
         st.P[t, k], st.A[k] = pos, A_new
         st.vis[t, k] = seen
         st.last_seen[k[seen]] = t
         st.conf[t, k] = np.where(pin2, np.clip(m2.score, 0, 1), c.carried_conf) * seen
+
+    def _surroundings_held(self, st: "_State", t: int, idx: np.ndarray, qt, q) -> np.ndarray:
+        """Per point ``idx``: the fraction of its ``model_neighbours`` nearest points of the same grid
+        and motion layer that are pinned in frame t (so far)."""
+        c = self.cfg
+        pinned = st.vis[t] & (st.conf[t] >= c.pinned_conf)
+        out = np.zeros(len(idx))
+        for j, i in enumerate(idx):
+            lay = st.layers[int(qt[i])]
+            same = np.flatnonzero((qt == qt[i]) & (lay.label == lay.label[i]))
+            same = same[same != i]
+            if not len(same):
+                continue
+            d = np.linalg.norm(q[same] - q[i], axis=1)
+            near = same[np.argsort(d)[:c.model_neighbours]]
+            out[j] = pinned[near].mean()
+        return out
 
     def _search(self, fs, t, idx, qt, q, pred, A, A_pin) -> tuple[_patch.Match, np.ndarray]:
         """The wide re-find: an exhaustive search within ``refind_wide_px`` of ``pred`` for the
