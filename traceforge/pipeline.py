@@ -66,23 +66,31 @@ def query_points(clip: Clip, cfg: Config) -> np.ndarray:
 
 
 def process_clip(clip: Clip, info: SourceInfo, cfg: Config, tracker, camera, no_camera_reason: str | None,
-                 timer: StageTimer) -> list[TripletResult]:
+                 timer: StageTimer, should_cancel: Callable[[], bool] | None = None) -> list[TripletResult]:
     """One chunk: one tracker call for the grids of all its query frames, depth and poses once, then
-    one triplet per query frame (:mod:`traceforge.triplets`, :mod:`traceforge.assemble`)."""
+    one triplet per query frame (:mod:`traceforge.triplets`, :mod:`traceforge.assemble`). The cancel
+    check runs between the stages too, so a cancel waits for one stage, not a whole chunk."""
     frames = local_frames(clip.chunk, cfg)
     clip.queries = tuple(frames)
     grid = query_points(clip, cfg)
     t0 = time.perf_counter()
     tracks = tracker.track(clip, stacked_queries(grid, frames))
     t0 = timer.add("track", t0)
+    _check_cancel(should_cancel)
     cams = camera.estimate(clip, tracks, info.K) if camera is not None else Cameras(ok=False, reason=no_camera_reason)
     t0 = timer.add("camera", t0)
+    _check_cancel(should_cancel)
     out = []
     n = len(grid)
     for q, t in enumerate(frames):
         out.append(make_triplet(clip, info, cfg, q, t, slice_tracks(tracks, q, n, t), slice_cameras(cams, q, n, t)))
     timer.add("lift", t0)
     return out
+
+
+def _check_cancel(should_cancel: Callable[[], bool] | None) -> None:
+    if should_cancel and should_cancel():
+        raise Canceled("canceled")
 
 
 def plan_chunks(info: SourceInfo, cfg: Config, first_pass: Callable[[], Iterable[Frame]] | None = None
@@ -169,7 +177,7 @@ def process_input(
                 raise Canceled(f"{path}: canceled")
             if clip.depth is not None and np.any(clip.depth > 0):
                 saw_depth = True
-            results = process_clip(clip, info, cfg, tracker, camera, why_not, timer)
+            results = process_clip(clip, info, cfg, tracker, camera, why_not, timer, should_cancel)
             for r in results:
                 r.meta["video_id"] = video_id
                 if source_name is not None:
