@@ -53,6 +53,7 @@ def test_redkitchen_chunks_are_metric_3d_with_accurate_poses(shared_data, tmp_pa
     out = tmp_path / "out"
     cfg = Config()
     cfg.chunk.method = "fixed"  # a still kitchen filmed by a moving camera: no motion events
+    cfg.chunk.query_stride = 10  # 5 triplets a chunk, each checked from its own reference frame (5: 9)
     m = process_input(view, out, "redkitchen", cfg)
     assert m["status"] == "done" and m["n_chunks"] >= 3
     gt_ts, gt_c2w = read_tum_groundtruth(folder)

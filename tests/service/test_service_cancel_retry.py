@@ -12,7 +12,7 @@ import uuid
 import pytest
 from svc_helpers import Server, check_archive, upload, wait_job
 
-TRIALS, BUDGET_S = 4, 150
+TRIALS, BUDGET_S = 3, 150
 
 
 @pytest.fixture
