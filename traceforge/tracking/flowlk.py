@@ -242,7 +242,8 @@ class FlowLKTracker:
         the mesh does not, and a point on a turning box takes its map from the box, not the floor."""
         c = self.cfg
         pinned = st.vis[t] & (st.conf[t] >= c.pinned_conf)
-        for r, lab in {(int(r), int(st.layers[r].label[i])) for r, i in zip(qt[act], act)}:
+        labels = _layer_labels(st, qt, act)
+        for r, lab in {(int(a), int(b)) for a, b in np.unique(np.stack([qt[act], labels], 1), axis=0)}:
             same = (qt == r) & (st.layers[r].label == lab)
             src = np.flatnonzero(pinned & same)
             rows = act[same[act] & np.all(np.isfinite(st.P[t, act]), 1)]
@@ -252,7 +253,7 @@ class FlowLKTracker:
                 if H is not None and len(rows):  # too few pinned neighbours: the layer's own map
                     st.A[rows] = _layers.jacobian(H, q[rows].astype(np.float64))
                 continue
-            d = np.linalg.norm(q[src][None] - q[rows][:, None], axis=-1)
+            d = st.grid_dist(r, q, qt, np.float32)(rows, src)
             d[src[None] == rows[:, None]] = np.inf  # a point does not explain itself
             near = np.argpartition(d, k - 1, axis=1)[:, :k]
             x0 = q[src][near] - q[rows][:, None]
@@ -327,7 +328,7 @@ class FlowLKTracker:
                 if not len(src):
                     continue
                 res = st.P[t, src] - _layers.apply(H, q[src])
-                d = np.linalg.norm(q[src][None] - x[:, None], axis=-1)
+                d = st.grid_dist(int(r), q, qt, np.float64)(gone[rows], src)
                 k = min(c.model_neighbours, len(src))
                 near = np.argpartition(d, k - 1, axis=1)[:, :k]
                 w = 1.0 / (np.take_along_axis(d, near, 1) + c.model_reach_px) ** 2
@@ -338,6 +339,15 @@ class FlowLKTracker:
                 w = w / (1.0 + (dev / c.model_outlier_px) ** 2)
                 pred[rows] += np.einsum("nk,nki->ni", w, rn) / w.sum(1, keepdims=True)
         return pred, M, fitted
+
+def _layer_labels(st: "_State", qt: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """Each point's motion-layer label in its own grid's layers."""
+    out = np.empty(len(idx), np.int64)
+    for r in np.unique(qt[idx]):
+        on = qt[idx] == r
+        out[on] = st.layers[int(r)].label[idx[on]]
+    return out
+
 
 class _State:
     """Per-point tracking state: positions (working pixels, kept while occluded as predictions),
@@ -351,3 +361,19 @@ class _State:
         self.A_pin = self.A.copy()  # each point's map when it was last pinned by its own texture
         self.layers: dict[int, _layers.Layers] = {}  # per query frame: the grid's motion layers
         self.last_seen = np.zeros(N, np.int64)  # each point's last visible frame (its query frame at first)
+        self._dist: dict[tuple[int, type], tuple[np.ndarray, np.ndarray]] = {}
+
+    def grid_dist(self, r: int, q: np.ndarray, qt: np.ndarray, dtype: type):
+        """``f(a, b)``: reference-frame distances (len(a), len(b)) between points ``a`` and ``b`` of
+        query grid r, exactly as ``norm(q[b][None] - q[a][:, None])`` in ``dtype`` would give them,
+        from a matrix computed once per grid (the grid does not move in its reference frame; the
+        mesh and the motion model asked for these distances every frame)."""
+        key = (r, dtype)
+        if key not in self._dist:
+            idx = np.flatnonzero(qt == r)
+            x = q[idx].astype(dtype)
+            loc = np.full(len(qt), -1, np.int64)
+            loc[idx] = np.arange(len(idx))
+            self._dist[key] = (np.linalg.norm(x[None] - x[:, None], axis=-1), loc)
+        D, loc = self._dist[key]
+        return lambda a, b: D[np.ix_(loc[a], loc[b])]
