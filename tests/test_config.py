@@ -89,6 +89,8 @@ def test_every_field_has_one_docstring():
     (["traceforge.service.cli", "serve", "--data", "d"], {"TRACEFORGE_WORKER_NICE": "1.5"},
      "environment variable TRACEFORGE_WORKER_NICE='1.5': expected an integer"),
     (["traceforge.workers", "--data", "d"], {"TRACEFORGE_POLL_S": "inf"}, "TRACEFORGE_POLL_S='inf': expected a finite number"),
+    (["traceforge.service.cli", "serve", "--data", "d"], {"TRACEFORGE_UPLOAD_IDLE_S": "abc"},
+     "environment variable TRACEFORGE_UPLOAD_IDLE_S='abc': expected a number"),
 ])
 def test_one_environment_parser_everywhere(tmp_path, argv, env, needle):
     """The library, the workers and the API read TRACEFORGE_* the same way: one line, exit 2."""
