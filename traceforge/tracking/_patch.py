@@ -163,8 +163,7 @@ def align(ref: np.ndarray, ref_blur: np.ndarray, q: np.ndarray, A: np.ndarray, c
     ok = np.zeros(n, bool)
     pos = np.asarray(pred, np.float32).copy()
     if len(run):
-        k = run
-        c = np.stack([(k % cols) * s + r, (k // cols) * s + r], -1).astype(np.float32)
+        c = np.stack([(run % cols) * s + r, (run // cols) * s + r], -1).astype(np.float32)
         big = (max(H, tmpl.shape[0]), max(W, tmpl.shape[1]))
         tmpl = cv2.copyMakeBorder(tmpl, 0, big[0] - tmpl.shape[0], 0, big[1] - tmpl.shape[1], cv2.BORDER_CONSTANT)
         img = cur if big == (H, W) else cv2.copyMakeBorder(cur, 0, big[0] - H, 0, big[1] - W, cv2.BORDER_REPLICATE)

@@ -211,7 +211,7 @@ class FlowLKTracker:
             same = same[same != i]
             if not len(same):
                 continue
-            d = np.linalg.norm(q[same] - q[i], axis=1)
+            d = st.grid_dist(int(qt[i]), q, qt, np.float32)(np.array([i]), same)[0]
             near = same[np.argsort(d)[:c.model_neighbours]]
             out[j] = pinned[near].mean()
         return out
