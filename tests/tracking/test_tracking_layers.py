@@ -47,3 +47,21 @@ def test_parallax_of_a_static_scene_does_not_split_it():
     p = p + rng.uniform(-4, 4, p.shape).astype(np.float32) * (np.arange(len(q)) % 3 == 0)[:, None]
     lay.fit(5, q, p, np.arange(len(q)))
     assert set(lay.label) == {0}
+
+
+def test_a_point_leaves_its_layer_for_the_flow_only_when_two_frames_agree():
+    """A texture-poor box point whose flow says "background" for one frame (an occluder's edge drags
+    the flow) stays with the box; two frames in a row move it."""
+    q, _, _, _, n_bg = _scene(0)
+    lay = _layers.Layers(len(q), outlier_px=3.0)
+    everyone = np.arange(len(q))
+    for t in range(1, 6):
+        lay.fit(t, q, _scene(t)[1], everyone)
+    bg, bx = int(lay.label[0]), int(lay.label[n_bg])
+    k = np.array([n_bg])  # one box point, not pinned: it follows the flow
+    for t, flow_says, expect in ((6, "background", bx), (7, "box", bx), (8, "background", bx), (9, "background", bg)):
+        _, p, cam, box, _ = _scene(t)
+        lay.fit(t, q, p, everyone[everyone != n_bg])
+        flow_pos = _layers.apply(cam if flow_says == "background" else box, q[k])
+        lay.follow_flow(k, q, flow_pos, t)
+        assert lay.label[n_bg] == expect, (t, flow_says)

@@ -40,6 +40,7 @@ class Layers:
 
     def __init__(self, n: int, min_points: int = 8, outlier_px: float = 3.0):
         self.label = np.zeros(n, np.int64)
+        self._wants = np.full(n, -1, np.int64)  # the layer each point's flow preferred in its last frame (-1: its own)
         self.min_points, self.outlier_px = min_points, outlier_px
         self._fits: dict[int, list[tuple[int, np.ndarray]]] = {}  # label -> [(t, H)], last two
         self._next = 1
@@ -92,8 +93,12 @@ class Layers:
         own = np.array([d[list(labs).index(lab), i] if lab in self.now else np.inf
                         for i, lab in enumerate(self.label[idx])])
         best = d.argmin(0)
-        move = d[best, np.arange(len(idx))] < own - self.outlier_px
-        self.label[idx[move]] = labs[best[move]]
+        want = np.where(d[best, np.arange(len(idx))] < own - self.outlier_px, labs[best], -1)
+        # Two frames in a row: a single frame's flow is dragged by an occluder's edge, and a point
+        # that left its object's layer for one bad frame is lost with it.
+        move = (want >= 0) & (want == self._wants[idx])
+        self._wants[idx] = want
+        self.label[idx[move]] = want[move]
 
     def homography(self, lab: int, t: int) -> np.ndarray | None:
         """Layer ``lab``'s homography reference -> frame t: this frame's fit, else its last fits

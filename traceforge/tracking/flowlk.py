@@ -52,6 +52,7 @@ from ._frames import FrameStore, to_source, to_work, work_scale
 
 log = logging.getLogger(__name__)
 MAX_SEARCH = 256  # hidden points searched for per frame, at most
+NEAR_FIRST = 48  # a point's nearest neighbours looked through first for its allowed ones (_State.nearest)
 BACK_NEIGHBOURS = 0.35  # pinned fraction of its layer neighbours a point re-found by its centre needs
 
 
@@ -73,8 +74,8 @@ def _affine_fit(x0: np.ndarray, x1: np.ndarray, w: np.ndarray, ridge: float) -> 
     being predicted, w (n, K). A ridge pulls M towards the mean displacement's identity map when the
     neighbours are few or collinear. Returns (b (n, 2), M (n, 2, 2))."""
     X = np.concatenate([x0, np.ones(x0.shape[:2] + (1,))], -1)  # (n, K, 3)
-    G = np.einsum("nk,nki,nkj->nij", w, X, X)
-    R = np.einsum("nk,nki,nkj->nij", w, X, x1)  # (n, 3, 2)
+    Xw = np.swapaxes(X * w[..., None], 1, 2)  # (n, 3, K)
+    G, R = Xw @ X, Xw @ x1  # (n, 3, 3), (n, 3, 2)
     reg = ridge * np.einsum("nk->n", w)[:, None, None] * np.diag([1.0, 1.0, 0.0])[None]
     prior = np.zeros((1, 3, 2))
     prior[0, 0, 0] = prior[0, 1, 1] = 1.0
@@ -207,13 +208,10 @@ class FlowLKTracker:
         out = np.zeros(len(idx))
         for j, i in enumerate(idx):
             lay = st.layers[int(qt[i])]
-            same = np.flatnonzero((qt == qt[i]) & (lay.label == lay.label[i]))
-            same = same[same != i]
-            if not len(same):
-                continue
-            d = st.grid_dist(int(qt[i]), q, qt, np.float32)(np.array([i]), same)[0]
-            near = same[np.argsort(d)[:c.model_neighbours]]
-            out[j] = pinned[near].mean()
+            same = (qt == qt[i]) & (lay.label == lay.label[i])
+            ids, _, valid = st.nearest(int(qt[i]), q, qt, np.array([i]), same, c.model_neighbours)
+            if valid.any():
+                out[j] = pinned[ids[valid]].mean()
         return out
 
     def _search(self, fs, t, idx, qt, q, pred, A, A_pin) -> tuple[_patch.Match, np.ndarray]:
@@ -253,13 +251,10 @@ class FlowLKTracker:
                 if H is not None and len(rows):  # too few pinned neighbours: the layer's own map
                     st.A[rows] = _layers.jacobian(H, q[rows].astype(np.float64))
                 continue
-            d = st.grid_dist(r, q, qt, np.float32)(rows, src)
-            d[src[None] == rows[:, None]] = np.inf  # a point does not explain itself
-            near = np.argpartition(d, k - 1, axis=1)[:, :k]
-            x0 = q[src][near] - q[rows][:, None]
-            x1 = st.P[t, src][near] - st.P[t, rows][:, None]
-            dn = np.take_along_axis(d, near, 1)
-            w = np.where(np.isfinite(dn), 1.0 / (dn + np.median(dn[np.isfinite(dn)]) + 1e-3), 0.0)
+            near, dn, valid = st.nearest(r, q, qt, rows, pinned & same, k)  # a point does not explain itself
+            x0 = q[near] - q[rows][:, None]
+            x1 = st.P[t, near] - st.P[t, rows][:, None]
+            w = np.where(valid, 1.0 / (dn + np.median(dn[valid]) + 1e-3), 0.0)
             for _ in range(2):
                 b, m = _affine_fit(x0, x1, w, c.model_ridge)
                 res = np.linalg.norm(np.einsum("nij,nkj->nki", m, x0) + b[:, None] - x1, axis=-1)
@@ -327,12 +322,10 @@ class FlowLKTracker:
                 src = np.flatnonzero(pinned & (qt == r) & (lay.label == lab))
                 if not len(src):
                     continue
-                res = st.P[t, src] - _layers.apply(H, q[src])
-                d = st.grid_dist(int(r), q, qt, np.float64)(gone[rows], src)
-                k = min(c.model_neighbours, len(src))
-                near = np.argpartition(d, k - 1, axis=1)[:, :k]
-                w = 1.0 / (np.take_along_axis(d, near, 1) + c.model_reach_px) ** 2
-                rn = res[near]  # (n, k, 2)
+                k = min(c.model_neighbours, len(src))  # ``gone`` are not pinned, so all k are valid
+                near, d, _ = st.nearest(int(r), q, qt, gone[rows], pinned & (qt == r) & (lay.label == lab), k)
+                w = 1.0 / (d + c.model_reach_px) ** 2
+                rn = st.P[t, near] - _layers.apply(H, q[near].reshape(-1, 2)).reshape(near.shape + (2,))  # (n, k, 2)
                 # A neighbour mislabelled for a frame (it just started moving) disagrees with the rest:
                 # down-weight residuals far from the neighbourhood's median.
                 dev = np.linalg.norm(rn - np.median(rn, axis=1, keepdims=True), axis=-1)
@@ -361,19 +354,53 @@ class _State:
         self.A_pin = self.A.copy()  # each point's map when it was last pinned by its own texture
         self.layers: dict[int, _layers.Layers] = {}  # per query frame: the grid's motion layers
         self.last_seen = np.zeros(N, np.int64)  # each point's last visible frame (its query frame at first)
-        self._dist: dict[tuple[int, type], tuple[np.ndarray, np.ndarray]] = {}
+        self._grids: dict[int, tuple[np.ndarray, ...]] = {}  # per grid: ids, where, sorted distances, order
 
-    def grid_dist(self, r: int, q: np.ndarray, qt: np.ndarray, dtype: type):
-        """``f(a, b)``: reference-frame distances (len(a), len(b)) between points ``a`` and ``b`` of
-        query grid r, exactly as ``norm(q[b][None] - q[a][:, None])`` in ``dtype`` would give them,
-        from a matrix computed once per grid (the grid does not move in its reference frame; the
-        mesh and the motion model asked for these distances every frame)."""
-        key = (r, dtype)
-        if key not in self._dist:
+    def nearest(self, r: int, q: np.ndarray, qt: np.ndarray, rows: np.ndarray, allowed: np.ndarray,
+                k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The ``k`` nearest points of query grid r among ``allowed`` ((N,) bool) to each of ``rows``,
+        by distance in the grid's reference frame; a point is never its own neighbour. Returns (ids,
+        distances, valid), each (n, k); where fewer than k are allowed, the rest are invalid, name the
+        point itself and lie at infinity. The grid does not move in its reference frame, so each
+        point's neighbours are sorted once per grid and a frame only picks the allowed ones (a partial
+        sort of every point against every other, every frame, was a fifth of the time with many
+        query grids)."""
+        if r not in self._grids:
             idx = np.flatnonzero(qt == r)
-            x = q[idx].astype(dtype)
+            x = q[idx].astype(np.float64)
+            D = np.linalg.norm(x[None] - x[:, None], axis=-1)
+            np.fill_diagonal(D, np.inf)
+            # Nearest first; among equally near ones (the grid is regular) the later one in the grid.
+            # Any tie-break is arbitrary and the figures move with it: their spread over random ones
+            # is in the tracking tests' comments.
+            later = np.broadcast_to(-np.arange(len(D)), D.shape)
+            order = np.lexsort((later, D), axis=1)[:, :-1]  # self (inf) last, dropped
             loc = np.full(len(qt), -1, np.int64)
             loc[idx] = np.arange(len(idx))
-            self._dist[key] = (np.linalg.norm(x[None] - x[:, None], axis=-1), loc)
-        D, loc = self._dist[key]
-        return lambda a, b: D[np.ix_(loc[a], loc[b])]
+            self._grids[r] = (idx, loc, np.take_along_axis(D, order, 1), order)
+        idx, loc, D_sorted, order = self._grids[r]
+        lr = loc[rows]
+        ok = allowed[idx]
+        ids = np.repeat(np.asarray(rows, np.int64)[:, None], k, 1)  # where invalid: the point itself
+        dist = np.full(ids.shape, np.inf)
+        valid = np.zeros(ids.shape, bool)
+        todo = np.arange(len(rows))
+        for width in (NEAR_FIRST, order.shape[1]):  # the nearest few first; all where too few are allowed
+            hit = ok[order[lr[todo], :width]]
+            last = width >= order.shape[1]
+            enough = np.ones(len(todo), bool) if last else hit.sum(1) >= k
+            sel, h = todo[enough], hit[enough]
+            if last:  # few rows: some have fewer than k allowed
+                col = np.argsort(~h, axis=1, kind="stable")[:, :k]  # the allowed ones, nearest first
+                v = np.take_along_axis(h, col, 1)
+            else:  # exactly k allowed within the first ``width`` of each row: row-major order keeps them sorted
+                col = np.nonzero(h & (np.cumsum(h, 1) <= k))[1].reshape(-1, k)
+                v = np.ones(col.shape, bool)
+            n = col.shape[1]
+            ids[sel, :n] = np.where(v, idx[order[lr[sel][:, None], col]], ids[sel, :n])
+            dist[sel, :n] = np.where(v, D_sorted[lr[sel][:, None], col], np.inf)
+            valid[sel, :n] = v
+            todo = todo[~enough]
+            if not len(todo):
+                break
+        return ids, dist, valid
