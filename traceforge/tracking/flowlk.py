@@ -102,6 +102,7 @@ class FlowLKTracker:
         self._lo, self._hi = to_work(np.zeros(2), s), to_work(np.array([W - 1.0, H - 1.0]), s)
         st = _State(T, N)
         st.layers = {int(r): _layers.Layers(N, outlier_px=c.model_outlier_px) for r in np.unique(qt)}
+        st.sort_neighbours(q, qt)
         for t in range(T):
             new = np.flatnonzero(qt == t)
             st.P[t, new], st.vis[t, new], st.conf[t, new] = q[new], True, 1.0
@@ -205,14 +206,9 @@ class FlowLKTracker:
         and motion layer that are pinned in frame t (so far)."""
         c = self.cfg
         pinned = st.vis[t] & (st.conf[t] >= c.pinned_conf)
-        out = np.zeros(len(idx))
-        for j, i in enumerate(idx):
-            lay = st.layers[int(qt[i])]
-            same = (qt == qt[i]) & (lay.label == lay.label[i])
-            ids, _, valid = st.nearest(int(qt[i]), q, qt, np.array([i]), same, c.model_neighbours)
-            if valid.any():
-                out[j] = pinned[ids[valid]].mean()
-        return out
+        everyone = np.ones(len(qt), bool)
+        ids, _, valid = st.nearest(idx, everyone, _layer_labels(st, qt, everyone.nonzero()[0]), c.model_neighbours)
+        return (pinned[ids] & valid).sum(1) / np.maximum(valid.sum(1), 1)
 
     def _search(self, fs, t, idx, qt, q, pred, A, A_pin) -> tuple[_patch.Match, np.ndarray]:
         """The wide re-find: an exhaustive search within ``refind_wide_px`` of ``pred`` for the
@@ -237,29 +233,42 @@ class FlowLKTracker:
     def _mesh_affine(self, st: "_State", t: int, act: np.ndarray, qt, q) -> None:
         """Replace the chained affine maps by a fit, from the reference to frame t, to the nearest
         pinned points of the same reference frame and motion layer: chaining flow Jacobians drifts,
-        the mesh does not, and a point on a turning box takes its map from the box, not the floor."""
+        the mesh does not, and a point on a turning box takes its map from the box, not the floor.
+        One batched fit for the points of every grid and layer."""
         c = self.cfg
         pinned = st.vis[t] & (st.conf[t] >= c.pinned_conf)
-        labels = _layer_labels(st, qt, act)
-        for r, lab in {(int(a), int(b)) for a, b in np.unique(np.stack([qt[act], labels], 1), axis=0)}:
-            same = (qt == r) & (st.layers[r].label == lab)
-            src = np.flatnonzero(pinned & same)
-            rows = act[same[act] & np.all(np.isfinite(st.P[t, act]), 1)]
-            k = min(c.model_neighbours, len(src))
-            if k < 4 or not len(rows):
-                H = st.layers[r].homography(lab, t)
-                if H is not None and len(rows):  # too few pinned neighbours: the layer's own map
-                    st.A[rows] = _layers.jacobian(H, q[rows].astype(np.float64))
-                continue
-            near, dn, valid = st.nearest(r, q, qt, rows, pinned & same, k)  # a point does not explain itself
-            x0 = q[near] - q[rows][:, None]
-            x1 = st.P[t, near] - st.P[t, rows][:, None]
-            w = np.where(valid, 1.0 / (dn + np.median(dn[valid]) + 1e-3), 0.0)
-            for _ in range(2):
-                b, m = _affine_fit(x0, x1, w, c.model_ridge)
-                res = np.linalg.norm(np.einsum("nij,nkj->nki", m, x0) + b[:, None] - x1, axis=-1)
-                w = w / (1.0 + (res / c.model_outlier_px) ** 2)
-            st.A[rows] = m.astype(np.float32)
+        lab = _layer_labels(st, qt, np.arange(len(qt)))
+        rows = act[np.all(np.isfinite(st.P[t, act]), 1)]
+        if not len(rows):
+            return
+        key = qt * (int(lab.max()) + 1) + lab  # one key per (grid, layer)
+        groups, inv = np.unique(key[rows], return_inverse=True)
+        have, n = np.unique(key[pinned], return_counts=True)
+        n_src = np.zeros(len(groups), np.int64)
+        found = np.isin(groups, have)
+        n_src[found] = n[np.searchsorted(have, groups[found])]
+        for g in np.flatnonzero(n_src < 4):  # too few pinned neighbours: the layer's own map
+            on = rows[inv == g]
+            H = st.layers[int(qt[on[0]])].homography(int(lab[on[0]]), t)
+            if H is not None:
+                st.A[on] = _layers.jacobian(H, q[on].astype(np.float64))
+        fit = n_src[inv] >= 4
+        rows, inv = rows[fit], inv[fit]
+        if not len(rows):
+            return
+        near, dn, valid = st.nearest(rows, pinned, lab, c.model_neighbours)  # a point does not explain itself
+        med = np.zeros(len(groups))
+        for g in np.unique(inv):
+            on = inv == g
+            med[g] = np.median(dn[on][valid[on]])
+        x0 = q[near] - q[rows][:, None]
+        x1 = st.P[t, near] - st.P[t, rows][:, None]
+        w = np.where(valid, 1.0 / (dn + med[inv][:, None] + 1e-3), 0.0)
+        for _ in range(2):
+            b, m = _affine_fit(x0, x1, w, c.model_ridge)
+            res = np.linalg.norm(np.einsum("nij,nkj->nki", m, x0) + b[:, None] - x1, axis=-1)
+            w = w / (1.0 + (res / c.model_outlier_px) ** 2)
+        st.A[rows] = m.astype(np.float32)
 
     def _pinned(self, m: _patch.Match) -> np.ndarray:
         c = self.cfg
@@ -309,6 +318,10 @@ class FlowLKTracker:
         M = np.tile(np.eye(2, dtype=np.float32), (len(gone), 1, 1))
         fitted = np.zeros(len(gone), np.int8)
         pinned = st.vis[t] & (st.conf[t] >= c.pinned_conf)
+        labels = _layer_labels(st, qt, np.arange(len(qt)))
+        # Every point's nearest pinned ones on its layer at once (a layer with fewer pinned points
+        # than ``model_neighbours`` gives all of them: the first ``len(src)``, valid).
+        near_all, d_all, _ = st.nearest(gone, pinned, labels, c.model_neighbours)
         for r in np.unique(qt[gone]):
             lay = st.layers[r]
             for lab in np.unique(lay.label[gone[qt[gone] == r]]):
@@ -323,7 +336,7 @@ class FlowLKTracker:
                 if not len(src):
                     continue
                 k = min(c.model_neighbours, len(src))  # ``gone`` are not pinned, so all k are valid
-                near, d, _ = st.nearest(int(r), q, qt, gone[rows], pinned & (qt == r) & (lay.label == lab), k)
+                near, d = near_all[rows, :k], d_all[rows, :k]
                 w = 1.0 / (d + c.model_reach_px) ** 2
                 rn = st.P[t, near] - _layers.apply(H, q[near].reshape(-1, 2)).reshape(near.shape + (2,))  # (n, k, 2)
                 # A neighbour mislabelled for a frame (it just started moving) disagrees with the rest:
@@ -354,18 +367,21 @@ class _State:
         self.A_pin = self.A.copy()  # each point's map when it was last pinned by its own texture
         self.layers: dict[int, _layers.Layers] = {}  # per query frame: the grid's motion layers
         self.last_seen = np.zeros(N, np.int64)  # each point's last visible frame (its query frame at first)
-        self._grids: dict[int, tuple[np.ndarray, ...]] = {}  # per grid: ids, where, sorted distances, order
+        self.cand = np.zeros((N, 0), np.int64)  # (N, M) each point's nearest in its own grid, nearest first
+        self.cand_d = np.zeros((N, 0))  # (N, M) their distances in the reference frame, pixels
+        self._order: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # per grid: all neighbours, sorted
+        self._grid = np.zeros(N, np.int64)  # each point's grid (query frame) ...
+        self._local = np.zeros(N, np.int64)  # ... and its row in that grid's ``_order``
 
-    def nearest(self, r: int, q: np.ndarray, qt: np.ndarray, rows: np.ndarray, allowed: np.ndarray,
-                k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The ``k`` nearest points of query grid r among ``allowed`` ((N,) bool) to each of ``rows``,
-        by distance in the grid's reference frame; a point is never its own neighbour. Returns (ids,
-        distances, valid), each (n, k); where fewer than k are allowed, the rest are invalid, name the
-        point itself and lie at infinity. The grid does not move in its reference frame, so each
-        point's neighbours are sorted once per grid and a frame only picks the allowed ones (a partial
-        sort of every point against every other, every frame, was a fifth of the time with many
-        query grids)."""
-        if r not in self._grids:
+    def sort_neighbours(self, q: np.ndarray, qt: np.ndarray) -> None:
+        """Sort every point's neighbours in its own grid once: the grid does not move in its
+        reference frame, so a frame only picks the allowed ones (:meth:`nearest`; a partial sort of
+        every point against every other, every frame, was a fifth of the time with many grids)."""
+        N = len(qt)
+        M = min(NEAR_FIRST, max(0, max((int((qt == r).sum()) for r in np.unique(qt)), default=1) - 1))
+        self.cand = np.repeat(np.arange(N)[:, None], M, 1)
+        self.cand_d = np.full((N, M), np.inf)
+        for r in np.unique(qt):
             idx = np.flatnonzero(qt == r)
             x = q[idx].astype(np.float64)
             D = np.linalg.norm(x[None] - x[:, None], axis=-1)
@@ -375,32 +391,41 @@ class _State:
             # is in the tracking tests' comments.
             later = np.broadcast_to(-np.arange(len(D)), D.shape)
             order = np.lexsort((later, D), axis=1)[:, :-1]  # self (inf) last, dropped
-            loc = np.full(len(qt), -1, np.int64)
-            loc[idx] = np.arange(len(idx))
-            self._grids[r] = (idx, loc, np.take_along_axis(D, order, 1), order)
-        idx, loc, D_sorted, order = self._grids[r]
-        lr = loc[rows]
-        ok = allowed[idx]
-        ids = np.repeat(np.asarray(rows, np.int64)[:, None], k, 1)  # where invalid: the point itself
+            d = np.take_along_axis(D, order, 1)
+            m = min(M, order.shape[1])
+            self.cand[idx, :m], self.cand_d[idx, :m] = idx[order[:, :m]], d[:, :m]
+            self._order[int(r)] = (idx[order], d)
+            self._grid[idx], self._local[idx] = r, np.arange(len(idx))
+
+    def nearest(self, rows: np.ndarray, allowed: np.ndarray, label: np.ndarray, k: int
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The ``k`` nearest points to each of ``rows`` among those of its own grid that are
+        ``allowed`` ((N,) bool) and share its ``label`` ((N,) int), by distance in the grid's
+        reference frame; never the point itself. Returns (ids, distances, valid), each (n, k); where
+        fewer than k qualify, the rest are invalid, name the point itself and lie at infinity."""
+        rows = np.asarray(rows, np.int64)
+        ids = np.repeat(rows[:, None], k, 1)
         dist = np.full(ids.shape, np.inf)
         valid = np.zeros(ids.shape, bool)
-        todo = np.arange(len(rows))
-        for width in (NEAR_FIRST, order.shape[1]):  # the nearest few first; all where too few are allowed
-            hit = ok[order[lr[todo], :width]]
-            last = width >= order.shape[1]
-            enough = np.ones(len(todo), bool) if last else hit.sum(1) >= k
-            sel, h = todo[enough], hit[enough]
-            if last:  # few rows: some have fewer than k allowed
-                col = np.argsort(~h, axis=1, kind="stable")[:, :k]  # the allowed ones, nearest first
-                v = np.take_along_axis(h, col, 1)
-            else:  # exactly k allowed within the first ``width`` of each row: row-major order keeps them sorted
-                col = np.nonzero(h & (np.cumsum(h, 1) <= k))[1].reshape(-1, k)
-                v = np.ones(col.shape, bool)
+        c = self.cand[rows]
+        hit = allowed[c] & (label[c] == label[rows][:, None]) & (c != rows[:, None])
+        enough = hit.sum(1) >= k
+        if k and enough.any():  # exactly k within the first M: row-major order keeps them nearest first
+            h = hit[enough]
+            col = np.nonzero(h & (np.cumsum(h, 1) <= k))[1].reshape(-1, k)
+            e = np.flatnonzero(enough)
+            ids[e], dist[e], valid[e] = (np.take_along_axis(c[e], col, 1),
+                                         np.take_along_axis(self.cand_d[rows[e]], col, 1), True)
+        few = np.flatnonzero(~enough)  # too few within the first M: look through the whole grid
+        for g in np.unique(self._grid[rows[few]]):
+            j = few[self._grid[rows[few]] == g]
+            full, d_full = self._order[int(g)]
+            order, d = full[self._local[rows[j]]], d_full[self._local[rows[j]]]
+            h = allowed[order] & (label[order] == label[rows[j]][:, None])
+            col = np.argsort(~h, axis=1, kind="stable")[:, :k]  # the qualifying ones, nearest first
+            v = np.take_along_axis(h, col, 1)
             n = col.shape[1]
-            ids[sel, :n] = np.where(v, idx[order[lr[sel][:, None], col]], ids[sel, :n])
-            dist[sel, :n] = np.where(v, D_sorted[lr[sel][:, None], col], np.inf)
-            valid[sel, :n] = v
-            todo = todo[~enough]
-            if not len(todo):
-                break
+            ids[j, :n] = np.where(v, np.take_along_axis(order, col, 1), ids[j, :n])
+            dist[j, :n] = np.where(v, np.take_along_axis(d, col, 1), np.inf)
+            valid[j, :n] = v
         return ids, dist, valid
