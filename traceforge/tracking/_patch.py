@@ -156,7 +156,7 @@ def align(ref: np.ndarray, ref_blur: np.ndarray, q: np.ndarray, A: np.ndarray, c
     r = half + 2 * levels + 2
     s = 2 * r + 1
     cols = max(1, W // s)
-    Ainv = np.linalg.inv(A)
+    Ainv = np.linalg.inv(_sane(A))
     mx, my = _maps(q, r, Ainv, cols)
     tmpl = cv2.remap(ref, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     t_c = _centre(tmpl.reshape(-1, s, cols, s), half).astype(np.float32)
@@ -175,6 +175,19 @@ def align(ref: np.ndarray, ref_blur: np.ndarray, q: np.ndarray, A: np.ndarray, c
     m = score(ref_blur, q, Ainv, cur, cur_blur, pos, half, t_c, cols, blur_below, texture)
     m.ok = ok
     return m
+
+
+def _sane(A: np.ndarray) -> np.ndarray:
+    """Maps (N, 2, 2) with the folded, degenerate or non-finite ones replaced by the identity: a
+    layer's homography fitted to a few nearly collinear points can have a singular Jacobian, and one
+    such point must not stop the clip."""
+    det = np.linalg.det(A.astype(np.float64))
+    bad = ~np.isfinite(det) | (det < 0.05) | (det > 20.0)
+    if not bad.any():
+        return A
+    A = A.copy()
+    A[bad] = np.eye(2, dtype=A.dtype)
+    return A
 
 
 def score(ref_blur: np.ndarray, q: np.ndarray, Ainv: np.ndarray, cur: np.ndarray, cur_blur: np.ndarray,
@@ -220,7 +233,7 @@ def search(ref_blur: np.ndarray, q: np.ndarray, A: np.ndarray, cur_blur: np.ndar
         return pos, best, margin
     k = max(1, half // step)
     g = _grid(k) * step
-    Ainv = np.linalg.inv(A).astype(np.float32)
+    Ainv = np.linalg.inv(_sane(A)).astype(np.float32)
     off = np.einsum("nij,abj->nabi", Ainv, g)  # (N, S, S, 2) template offsets in the reference
     t_maps = q[:, None, None, :].astype(np.float32) + off
     m = -(-radius // step) + k
