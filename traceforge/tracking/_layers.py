@@ -40,7 +40,8 @@ class Layers:
 
     def __init__(self, n: int, min_points: int = 8, outlier_px: float = 3.0):
         self.label = np.zeros(n, np.int64)
-        self._wants = np.full(n, -1, np.int64)  # the layer each point's flow preferred in its last frame (-1: its own)
+        self._wants = np.full(n, -1, np.int64)  # the layer each point's flow last preferred (-1: its own) ...
+        self._wanted_at = np.full(n, -2, np.int64)  # ... and in which frame
         self.min_points, self.outlier_px = min_points, outlier_px
         self._fits: dict[int, list[tuple[int, np.ndarray]]] = {}  # label -> [(t, H)], last two
         self._next = 1
@@ -96,8 +97,8 @@ class Layers:
         want = np.where(d[best, np.arange(len(idx))] < own - self.outlier_px, labs[best], -1)
         # Two frames in a row: a single frame's flow is dragged by an occluder's edge, and a point
         # that left its object's layer for one bad frame is lost with it.
-        move = (want >= 0) & (want == self._wants[idx])
-        self._wants[idx] = want
+        move = (want >= 0) & (want == self._wants[idx]) & (self._wanted_at[idx] == t - 1)
+        self._wants[idx], self._wanted_at[idx] = want, t
         self.label[idx[move]] = want[move]
 
     def homography(self, lab: int, t: int) -> np.ndarray | None:

@@ -207,7 +207,7 @@ class FlowLKTracker:
         c = self.cfg
         pinned = st.vis[t] & (st.conf[t] >= c.pinned_conf)
         everyone = np.ones(len(qt), bool)
-        ids, _, valid = st.nearest(idx, everyone, _layer_labels(st, qt, everyone.nonzero()[0]), c.model_neighbours)
+        ids, _, valid = st.nearest(idx, everyone, _layer_labels(st, qt, np.arange(len(qt))), c.model_neighbours)
         return (pinned[ids] & valid).sum(1) / np.maximum(valid.sum(1), 1)
 
     def _search(self, fs, t, idx, qt, q, pred, A, A_pin) -> tuple[_patch.Match, np.ndarray]:
