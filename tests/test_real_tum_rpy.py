@@ -78,6 +78,10 @@ def test_rpy_poses_with_rolling_shutter_and_depth_timing(rpy):
     # the poses: the same tracks lifted with the ground-truth poses drift as much. flowlk keeps 4-10x
     # more points alive through this sequence's 6 deg/frame turns (visible 0.32-0.68 against
     # 0.04-0.12), and its carried points are a few pixels off (TAP-Vid delta_avg 0.72), which shows here.
+    # Exact tracks lifted with the ground truth's own poses drift 2.1 / 5.2 / 2.2 / 2.5 % (p90 3.7 /
+    # 10.0 / 8.5 / 10.8 %), and no timing of 72 tried brings the worst chunk under 1.74 % / 5.5 %
+    # (scripts/stillness_floor.py, tests/scripts/test_stillness_floor.py): the bound is below what
+    # this recording's depth and motion capture agree on.
     assert s["still_median_max"] <= 0.033 and s["still_p90_max"] <= 0.10, s
 
 
