@@ -37,6 +37,7 @@ from traceforge.camera.sensor import Motion, SensorBackend, lift_points
 from traceforge.config import Config
 from traceforge.evaluate import read_pose_file, stillness
 from traceforge.io import open_source
+from traceforge.io.tum import associate
 from traceforge.types import Cameras, Chunk, Clip, Tracks
 
 
@@ -81,7 +82,7 @@ def chunk_floor(clip: Clip, K: np.ndarray, cam_from_ref: np.ndarray, cfg: Config
     uv = np.full((T, len(q), 2), np.nan, np.float32)
     for t in range(T):
         uv[t] = observe(geo.transform(cam_from_ref[t], p0), w[t], K, H, c.rolling_shutter_s)
-    uv[0] = q  # the query pixels, exactly (where the reference depth is unknown too)
+    uv[0] = q  # frame 0 holds the query pixels exactly, as a tracker's output does (p0 is NaN without depth)
     tracks = Tracks(uv=uv, vis=np.all((uv >= 0) & (uv <= [W - 1, H - 1]), -1))
     backend = SensorBackend(cfg)
     cams = Cameras(ok=True, K=K, cam_from_ref=cam_from_ref, depth=clip.depth, scale="metric",
@@ -119,9 +120,8 @@ def ground_truth(folder: Path, stamps: np.ndarray) -> np.ndarray:
     for name in ("groundtruth_per_frame_corrected.txt", "groundtruth.txt"):
         if (folder / name).is_file():
             times, poses = read_pose_file(folder / name)
-            i = np.clip(np.searchsorted(times, stamps), 1, len(times) - 1)
-            i = np.where(np.abs(times[i - 1] - stamps) < np.abs(times[i] - stamps), i - 1, i)
-            if np.all(np.abs(times[i] - stamps) < 1e-3):
+            i = associate(stamps, times, max_dt=1e-3)
+            if np.all(i >= 0):
                 return poses[i]
     raise SystemExit(f"{folder}: no ground-truth file with a pose at every colour frame's stamp")
 
