@@ -152,7 +152,8 @@ class FlowLKTracker:
         # Measured and dropped: a local affine model of the nearest pinned points as a second
         # hypothesis (verified by its match score) let false matches pin on fr1_rpy (delta_avg 0.64
         # against 0.70), and the flow alone for carried points drifts (0.61).
-        m_pred, A_m, fitted = self._motion_model(k, st, t, qt, q)
+        labels = _layer_labels(st, qt)  # final for this frame: the model and the re-find share them
+        m_pred, A_m, fitted = self._motion_model(k, st, t, qt, q, labels)
         m2 = self._align(fs, t, k, qt, q, A_m, m_pred, c.refind_px, 1)
         has_m = np.all(np.isfinite(m_pred), 1)
         pin2 = self._pinned(m2) & has_m
@@ -190,7 +191,7 @@ class FlowLKTracker:
         # visibility agreement goes 0.944 -> 0.948, re-found 0.65 -> 0.67.
         back = (~pin2 & ~was & textured & (m.score_centre >= c.ncc_centre_back) & (fitted > 0)
                 & np.all(np.isfinite(m_pred), 1))
-        back[back] = self._surroundings_held(st, t, k[back], qt, q) >= BACK_NEIGHBOURS
+        back[back] = self._surroundings_held(st, t, k[back], labels) >= BACK_NEIGHBOURS
         pos = np.where((back & m.ok)[:, None], m.pos, pos)
         inside = self._inside(pos)
         # A hidden texture-poor point comes back unpinned only where its layer was fitted in this
@@ -201,13 +202,13 @@ class FlowLKTracker:
         st.last_seen[k[seen]] = t
         st.conf[t, k] = np.where(pin2, np.clip(m2.score, 0, 1), c.carried_conf) * seen
 
-    def _surroundings_held(self, st: "_State", t: int, idx: np.ndarray, qt, q) -> np.ndarray:
+    def _surroundings_held(self, st: "_State", t: int, idx: np.ndarray, labels: np.ndarray) -> np.ndarray:
         """Per point ``idx``: the fraction of its ``model_neighbours`` nearest points of the same grid
-        and motion layer that are pinned in frame t (so far)."""
+        and motion layer (``labels``, every point's) that are pinned in frame t (so far)."""
         c = self.cfg
         pinned = st.vis[t] & (st.conf[t] >= c.pinned_conf)
-        everyone = np.ones(len(qt), bool)
-        ids, _, valid = st.nearest(idx, everyone, _layer_labels(st, qt, np.arange(len(qt))), c.model_neighbours)
+        everyone = np.ones(len(labels), bool)
+        ids, _, valid = st.nearest(idx, everyone, labels, c.model_neighbours)
         return (pinned[ids] & valid).sum(1) / np.maximum(valid.sum(1), 1)
 
     def _search(self, fs, t, idx, qt, q, pred, A, A_pin) -> tuple[_patch.Match, np.ndarray]:
@@ -237,7 +238,7 @@ class FlowLKTracker:
         One batched fit for the points of every grid and layer."""
         c = self.cfg
         pinned = st.vis[t] & (st.conf[t] >= c.pinned_conf)
-        lab = _layer_labels(st, qt, np.arange(len(qt)))
+        lab = _layer_labels(st, qt)
         rows = act[np.all(np.isfinite(st.P[t, act]), 1)]
         if not len(rows):
             return
@@ -307,7 +308,7 @@ class FlowLKTracker:
         J[:, :, 1] = (f[:, 2] - f[:, 3]) / (2 * h)
         return np.eye(2, dtype=np.float32)[None] + np.clip(J, -0.3, 0.3)
 
-    def _motion_model(self, gone, st: "_State", t, qt, q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _motion_model(self, gone, st: "_State", t, qt, q, labels) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Positions (n, 2), linear maps (n, 2, 2) and fit (n,: 0 carried on, 1 few inliers, 2 fitted)
         in frame t of points ``gone`` from their motion layer
         (:mod:`._layers`): the layer's homography reference -> t plus the residuals of the nearest
@@ -318,7 +319,6 @@ class FlowLKTracker:
         M = np.tile(np.eye(2, dtype=np.float32), (len(gone), 1, 1))
         fitted = np.zeros(len(gone), np.int8)
         pinned = st.vis[t] & (st.conf[t] >= c.pinned_conf)
-        labels = _layer_labels(st, qt, np.arange(len(qt)))
         # Every point's nearest pinned ones on its layer at once (a layer with fewer pinned points
         # than ``model_neighbours`` gives all of them: the first ``len(src)``, valid).
         near_all, d_all, _ = st.nearest(gone, pinned, labels, c.model_neighbours)
@@ -346,12 +346,12 @@ class FlowLKTracker:
                 pred[rows] += np.einsum("nk,nki->ni", w, rn) / w.sum(1, keepdims=True)
         return pred, M, fitted
 
-def _layer_labels(st: "_State", qt: np.ndarray, idx: np.ndarray) -> np.ndarray:
-    """Each point's motion-layer label in its own grid's layers."""
-    out = np.empty(len(idx), np.int64)
-    for r in np.unique(qt[idx]):
-        on = qt[idx] == r
-        out[on] = st.layers[int(r)].label[idx[on]]
+def _layer_labels(st: "_State", qt: np.ndarray) -> np.ndarray:
+    """Every point's motion-layer label (N,) in its own grid's layers."""
+    out = np.empty(len(qt), np.int64)
+    for r in np.unique(qt):
+        on = qt == r
+        out[on] = st.layers[int(r)].label[on]
     return out
 
 
