@@ -80,6 +80,12 @@ def mosaic(img: np.ndarray, centres: np.ndarray, r: int, A: np.ndarray | None = 
     return out.reshape(-1, s, cols, s).astype(np.float32)
 
 
+def _pick(t: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """Tiles ``k`` of a (rows, S, cols, S) stack as a (len(k), S, 1, S) stack (one tile a row, copied)."""
+    cols = t.shape[2]
+    return t[k // cols, :, k % cols, :][:, :, None, :]
+
+
 def _centre(t: np.ndarray, h: int) -> np.ndarray:
     """The centre (2h+1)^2 window of every tile of a (rows, S, cols, S) stack (a view)."""
     c = t.shape[1] // 2
@@ -172,7 +178,7 @@ def align(ref: np.ndarray, ref_blur: np.ndarray, q: np.ndarray, A: np.ndarray, c
         out, st, _ = lk_step(tmpl, img, c, 2 * half + 1, levels, guess=pos[run], iters=10, eps=0.03)
         ok[run] = st & np.all(np.isfinite(out), 1) & (np.abs(out - pos[run]).max(axis=1) <= search)
         pos[run] = np.where(ok[run, None], out, pos[run])
-    m = score(ref_blur, q, Ainv, cur, cur_blur, pos, half, t_c, cols, blur_below, texture)
+    m = score(ref_blur, q, Ainv, cur, cur_blur, pos, half, t_c, cols, texture, blur_below, min_texture)
     m.ok = ok
     return m
 
@@ -191,30 +197,35 @@ def _sane(A: np.ndarray) -> np.ndarray:
 
 
 def score(ref_blur: np.ndarray, q: np.ndarray, Ainv: np.ndarray, cur: np.ndarray, cur_blur: np.ndarray,
-          pos: np.ndarray, half: int, t_c: np.ndarray, cols: int, blur_below: float = 1.0,
-          texture: np.ndarray | None = None) -> Match:
+          pos: np.ndarray, half: int, t_c: np.ndarray, cols: int, texture: np.ndarray, blur_below: float = 1.0,
+          min_texture: float = 0.0) -> Match:
     """The match (``ok`` all True) of templates ``t_c`` (a :func:`mosaic` stack, ``cols`` to a row,
-    of (2 half + 1)^2 tiles: the reference patches at ``q`` warped by the inverse of ``Ainv``) with
-    ``cur`` at ``pos``. The blurred score is computed only where the sharp one is below
-    ``blur_below`` (it is only read there: a point is judged covered when both are low); elsewhere
-    it equals the sharp score."""
+    of (2 half + 1)^2 tiles: the reference patches at ``q`` warped by the inverse of ``Ainv``, with
+    ``texture`` (N,)) with ``cur`` at ``pos``. The blurred and the centre scores are computed only
+    for templates with at least ``min_texture``, the blurred one only where the sharp score is below
+    ``blur_below``: they are only read there (a textured point is judged covered when both its sharp
+    and blurred scores are low; a texture-poor one by its mean and spread). Elsewhere both equal the
+    sharp score. On fr1_rpy five in six scored points are texture-poor, and the blurred score was a
+    quarter of the tracker's time."""
     n = len(q)
     w = _weights(half)
     cur_c = mosaic(cur, pos, half, cols=cols)
     (mt, st_), (mc, sc) = stats = _stats(t_c, w), _stats(cur_c, w)
     sharp = ncc(t_c, cur_c, w, stats)[:n]
     blurred = sharp.copy()
-    low = np.flatnonzero(sharp < blur_below)
+    textured = texture >= min_texture
+    low = np.flatnonzero((sharp < blur_below) & textured)
     if len(low):
         # Blurring then warping the reference equals warping then blurring for the mild maps used here.
         t_b = mosaic(ref_blur, q[low], half + 2, Ainv[low])
         c_b = mosaic(cur_blur, pos[low], half + 2)
         blurred[low] = ncc(t_b, c_b, _weights(half + 2))[:len(low)]
-    centre = ncc(_centre(t_c, CENTRE), _centre(cur_c, CENTRE), _weights(CENTRE))[:n]
+    centre = sharp.copy()
+    tx = np.flatnonzero(textured)
+    if len(tx):
+        centre[tx] = ncc(_pick(_centre(t_c, CENTRE), tx), _pick(_centre(cur_c, CENTRE), tx), _weights(CENTRE))
     return Match(pos=np.asarray(pos, np.float32), ok=np.ones(n, bool), score=sharp, score_blur=blurred,
-                 score_centre=centre,
-                 texture=_texture(t_c, half)[:n] if texture is None else texture,
-                 mean_change=np.abs(mc - mt)[:n], sd_rise=(sc - st_)[:n])
+                 score_centre=centre, texture=texture, mean_change=np.abs(mc - mt)[:n], sd_rise=(sc - st_)[:n])
 
 
 def search(ref_blur: np.ndarray, q: np.ndarray, A: np.ndarray, cur_blur: np.ndarray, pred: np.ndarray,

@@ -369,14 +369,14 @@ class _State:
         self.last_seen = np.zeros(N, np.int64)  # each point's last visible frame (its query frame at first)
         self.cand = np.zeros((N, 0), np.int64)  # (N, M) each point's nearest in its own grid, nearest first
         self.cand_d = np.zeros((N, 0))  # (N, M) their distances in the reference frame, pixels
-        self._order: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # per grid: all neighbours, sorted
-        self._grid = np.zeros(N, np.int64)  # each point's grid (query frame) ...
-        self._local = np.zeros(N, np.int64)  # ... and its row in that grid's ``_order``
+        self._grid = np.zeros(N, np.int64)  # each point's grid (query frame)
+        self._q = np.zeros((N, 2))  # each point's position in its reference frame
 
     def sort_neighbours(self, q: np.ndarray, qt: np.ndarray) -> None:
-        """Sort every point's neighbours in its own grid once: the grid does not move in its
-        reference frame, so a frame only picks the allowed ones (:meth:`nearest`; a partial sort of
-        every point against every other, every frame, was a fifth of the time with many grids)."""
+        """Sort every point's ``NEAR_FIRST`` nearest neighbours in its own grid once: the grid does not
+        move in its reference frame, so a frame mostly picks the allowed ones from these lists
+        (:meth:`nearest`; a partial sort of every point against every other, every frame, was a fifth
+        of the time with many grids)."""
         N = len(qt)
         M = min(NEAR_FIRST, max(0, max((int((qt == r).sum()) for r in np.unique(qt)), default=1) - 1))
         self.cand = np.repeat(np.arange(N)[:, None], M, 1)
@@ -394,8 +394,7 @@ class _State:
             d = np.take_along_axis(D, order, 1)
             m = min(M, order.shape[1])
             self.cand[idx, :m], self.cand_d[idx, :m] = idx[order[:, :m]], d[:, :m]
-            self._order[int(r)] = (idx[order], d)
-            self._grid[idx], self._local[idx] = r, np.arange(len(idx))
+            self._grid[idx], self._q[idx] = r, x
 
     def nearest(self, rows: np.ndarray, allowed: np.ndarray, label: np.ndarray, k: int
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -416,16 +415,20 @@ class _State:
             e = np.flatnonzero(enough)
             ids[e], dist[e], valid[e] = (np.take_along_axis(c[e], col, 1),
                                          np.take_along_axis(self.cand_d[rows[e]], col, 1), True)
-        few = np.flatnonzero(~enough)  # too few within the first M: look through the whole grid
-        for g in np.unique(self._grid[rows[few]]):
-            j = few[self._grid[rows[few]] == g]
-            full, d_full = self._order[int(g)]
-            order, d = full[self._local[rows[j]]], d_full[self._local[rows[j]]]
-            h = allowed[order] & (label[order] == label[rows[j]][:, None])
-            col = np.argsort(~h, axis=1, kind="stable")[:, :k]  # the qualifying ones, nearest first
-            v = np.take_along_axis(h, col, 1)
-            n = col.shape[1]
-            ids[j, :n] = np.where(v, np.take_along_axis(order, col, 1), ids[j, :n])
-            dist[j, :n] = np.where(v, np.take_along_axis(d, col, 1), np.inf)
-            valid[j, :n] = v
+        few = np.flatnonzero(~enough)  # too few within the first M: rank the qualifying ones directly
+        key = self._grid[rows[few]] * (int(label.max(initial=0)) + 1) + label[rows[few]]
+        for g in np.unique(key):
+            j = few[key == g]
+            src = np.flatnonzero(allowed & (self._grid == self._grid[rows[j[0]]]) & (label == label[rows[j[0]]]))
+            if not len(src):
+                continue
+            # The same distances and the same tie-break (the later grid point first) as the sorted lists.
+            d = np.linalg.norm(self._q[src][None] - self._q[rows[j]][:, None], axis=-1)
+            d[src[None] == rows[j][:, None]] = np.inf
+            order = np.lexsort((np.broadcast_to(-src, d.shape), d), axis=1)[:, :k]
+            n = order.shape[1]
+            d_k = np.take_along_axis(d, order, 1)
+            v = np.isfinite(d_k)
+            ids[j, :n] = np.where(v, src[order], ids[j, :n])
+            dist[j, :n], valid[j, :n] = d_k, v
         return ids, dist, valid
