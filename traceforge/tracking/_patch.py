@@ -154,7 +154,9 @@ def align(ref: np.ndarray, ref_blur: np.ndarray, q: np.ndarray, A: np.ndarray, c
     per frame). ``half``: half window of the alignment and the scores; ``search``: how far the
     solution may move, pixels (the tiles are sized for it). Points whose template has less texture
     than ``min_texture`` are not aligned (``ok`` False, scored at ``pred``): LK has nothing to lock
-    onto there. ``blur_below``: see :func:`score`."""
+    onto there. ``blur_below``: see :func:`score`. The scores of a point whose solution lies more
+    than ``search`` + 1 px outside the frame are junk: no place in the frame is within ``search`` of
+    it, so its caller has no use for them."""
     n = len(q)
     H, W = cur.shape[:2]
     # Templates laid out as tiles of an image the size of the frame (OpenCV's LK wants two images
@@ -178,8 +180,12 @@ def align(ref: np.ndarray, ref_blur: np.ndarray, q: np.ndarray, A: np.ndarray, c
         out, st, _ = lk_step(tmpl, img, c, 2 * half + 1, levels, guess=pos[run], iters=10, eps=0.03)
         ok[run] = st & np.all(np.isfinite(out), 1) & (np.abs(out - pos[run]).max(axis=1) <= search)
         pos[run] = np.where(ok[run, None], out, pos[run])
-    m = score(ref_blur, q, Ainv, cur, cur_blur, pos, half, t_c, cols, texture, blur_below, min_texture)
-    m.ok = ok
+    # A point more than ``search`` + 1 px outside the frame is scored at a stand-in place inside it:
+    # OpenCV samples outside the image about five times slower, and such scores are junk (below).
+    far = np.any((pos < -(search + 1)) | (pos > np.array([W, H]) + search), axis=1)
+    at = np.where(far[:, None], np.clip(pos, half + 2, np.array([W, H]) - half - 3), pos) if far.any() else pos
+    m = score(ref_blur, q, Ainv, cur, cur_blur, at, half, t_c, cols, texture, blur_below, min_texture)
+    m.pos, m.ok = pos, ok
     return m
 
 

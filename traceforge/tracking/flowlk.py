@@ -188,9 +188,10 @@ class FlowLKTracker:
         # enough of its neighbours on the layer are pinned. Without that last condition a few false
         # re-finds under fr1_rpy's fast turns pinned later and dragged their layer (at chunk end 0.62
         # -> 0.47 on its fastest chunk); with it fr1_rpy is unchanged and the synthetic scene's
-        # visibility agreement goes 0.944 -> 0.948, re-found 0.65 -> 0.67.
+        # visibility agreement goes 0.944 -> 0.948, re-found 0.65 -> 0.67. Outside the frame nothing is
+        # back (scores far outside it are junk: _patch.align).
         back = (~pin2 & ~was & textured & (m.score_centre >= c.ncc_centre_back) & (fitted > 0)
-                & np.all(np.isfinite(m_pred), 1))
+                & np.all(np.isfinite(m_pred), 1) & self._inside(m.pos))
         back[back] = self._surroundings_held(st, t, k[back], labels) >= BACK_NEIGHBOURS
         pos = np.where((back & m.ok)[:, None], m.pos, pos)
         inside = self._inside(pos)
