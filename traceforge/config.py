@@ -188,6 +188,10 @@ class TrackConfig:
     """flowlk: a hidden textured point whose centre window (7x7) matches its reference at least this
     well at its model position is visible again, though its whole window does not match (a nearby
     edge covers part of it); it counts as carried (``carried_conf``). 1.01 turns this off."""
+    ncc_side_back: float = 0.95
+    """flowlk: the same for one half of its window (top, bottom, left or right, with the centre line):
+    an edge that covers the other half, however near the point, leaves this half to match. Below
+    0.95 points on the synthetic scene came back 5-15 px off; 1.01 turns this off."""
     flat_mean_change: float = 60.0
     """flowlk: a texture-poor patch whose mean grey level moved by more than this is covered."""
     flat_sd_rise: float = 30.0

@@ -51,16 +51,21 @@ def test_flowlk_on_the_hard_scene(hard):
     assert np.percentile(err[pinned], 90) <= 1.0  # points held by their own texture: 0.5 px
     assert np.median(err[both & ~pinned]) > np.median(err[pinned])  # conf tells the two apart
     agree = (tr.vis == gt["vis"]).mean()
-    # Measured 0.949, 0.946-0.950 over random tie-breaks of the mesh's neighbours (re-found by the
-    # centre window as well; 0.944 without it, one homography 0.923; goal 0.95). What is left is
-    # mostly points the ground truth calls visible, at the right place (0.3 px), whose patch a
-    # nearby edge still covers.
+    # Measured 0.950 (goal 0.95): re-found by one half of the window as well (0.949 without it),
+    # by the centre window (0.944 without both), one homography 0.923. The tracker takes the queries
+    # in grid order; other orders (which decide which of two equally near neighbours the mesh takes
+    # and which tiles share a mosaic) moved the figure: over 11 random orders 0.935-0.952, mean
+    # 0.945 (0.940-0.949, mean 0.943, before the half-window re-find and the objects' affine
+    # layers). What is
+    # left is mostly points the ground truth calls visible, at the right place, whose patch an edge
+    # still covers on more than one side.
     assert agree >= 0.94
     found, n = reappeared(tr, gt)
-    # Measured 0.68, 0.67-0.68 over tie-breaks (0.65 without the centre window, one homography
-    # 0.62; goal 0.90). Points on the
-    # plain walls (a fifth of the events) are carried 5-15 px off before the pole reaches them, and
-    # with no texture of their own nothing can re-find them.
+    # Measured 0.68, 0.65-0.70 over 11 random query orders, mean 0.68 (before the half-window re-find
+    # and the objects' affine layers 0.66-0.68, mean 0.67; 0.65 without the centre window, one
+    # homography 0.62; goal 0.90). Points on the plain walls (a fifth of the events) are carried
+    # 5-15 px off before the pole reaches them, and with no texture of their own nothing can
+    # re-find them.
     assert n > 100 and found / n >= 0.65
     lk = TRACKERS.create("lk", Config()).track(clip, q)
     assert tr.vis[gt["vis"]].mean() >= lk.vis[gt["vis"]].mean() + 0.4  # 0.93 against 0.41
@@ -69,15 +74,20 @@ def test_flowlk_on_the_hard_scene(hard):
 
 def test_moving_box_keeps_its_own_motion_behind_the_pole(hard):
     """The turning box, which the pole covers almost wholly around frame 24: its points keep the
-    box's motion layer while hidden and are searched for when it shows again. Measured 6.2 px
-    median at chunk end over its 24 points (one homography for the whole grid: 33.8 px; goal 1 px:
-    the box's edge points lock onto the floor, its plain top face is carried). Where the box's own
-    texture pins them (affine-warped reference), they are sub-pixel: 0.55 px median.
+    box's motion layer (an affine map) while hidden and are searched for when it shows again.
+    Measured 6.7 px median at chunk end over its 24 points (one homography for the whole grid: 33.8
+    px; goal 1 px: the box's edge points lock onto the floor, its plain top face is carried). Where
+    the box's own texture pins them (affine-warped reference), they are sub-pixel: 0.53 px median.
 
-    These figures hang on which of two equally near grid neighbours the mesh takes. Over ten random
-    tie-breaks: end 3.9-6.2 px, pinned 0.49-0.58 px, at end visible 0.79-0.83. Before a point needed
-    its flow's word two frames in a row to leave the box's layer: end 3.0-16.7 px (the committed
-    tie-break then gave 3.6), pinned 0.48-0.57. The bounds are set over that spread."""
+    These figures hang on the query order, which the tracker fixes (grid order): it decides which of
+    two equally near grid neighbours the mesh takes and which tiles share a mosaic. Over 11 random
+    orders, before the tracker fixed it: end 4.8-8.1 px (mean 6.9), pinned 0.37-0.67
+    px, at end visible 0.67-0.83. With a homography for the box's layer (and no half-window
+    re-find): end 5.8-10.4 px (mean 7.3; 6.2 in the given order), pinned 0.32-0.67 px, visible
+    0.62-0.83. Over 11 random tie-breaks of the sorted neighbour lists alone (given tile order), a
+    homography gave 3.0-13.9 px (3.9-15.9 with the half-window re-find) and the affine map 6.7-7.0
+    px: the homography's projective terms, fitted to the few points of a box that shows two faces,
+    threw its hidden points far off. The bounds hold in the given order, not in every other."""
     seq, q, clip, gt = hard
     tr = TRACKERS.create("flowlk", Config()).track(clip, q)
     box = gt["moving"]
@@ -87,6 +97,17 @@ def test_moving_box_keeps_its_own_motion_behind_the_pole(hard):
     end = gt["vis"][-1] & box
     assert end.sum() >= 20 and np.median(err[-1, end]) <= 8.0
     assert tr.vis[-1, end].mean() >= 0.7  # measured 0.79, 0.79-0.83 over tie-breaks (one homography: 0.38)
+
+
+def test_tracks_do_not_depend_on_the_query_order(hard):
+    seq, q, clip, gt = hard
+    qq = np.concatenate([np.c_[np.zeros(len(q)), q], np.c_[np.full(len(q), 6.0), q]])
+    perm = np.random.default_rng(3).permutation(len(qq))
+    tracker = TRACKERS.create("flowlk", Config())
+    a = tracker.track(clip, qq)
+    b = tracker.track(clip, qq[perm])
+    assert np.array_equal(a.uv[:, perm], b.uv, equal_nan=True)
+    assert np.array_equal(a.vis[:, perm], b.vis) and np.array_equal(a.conf[:, perm], b.conf)
 
 
 def test_queries_from_several_frames_share_the_clip_cache(hard):

@@ -1,15 +1,20 @@
 """Motion layers of one query grid, for :mod:`traceforge.tracking.flowlk`.
 
 A grid over a scene with a moving object moves as a few layers: the camera's motion of the static
-scene, and each object's own. One homography per layer (reference frame -> frame t) is fitted by
-RANSAC to the layer's points pinned in frame t (exact for camera rotation and for a plane, close for
-a small object). Every point keeps the layer it was last explained by, so a point that is hidden or
-lost is predicted by *its own* layer, not by whatever surrounds it now (a box behind a passing pole
-keeps sliding with the box, not with the pole or the floor). A layer with no pinned point in frame t
-(an object wholly covered) is extrapolated from its last two fits at constant velocity.
+scene, and each object's own. One map per layer (reference frame -> frame t) is fitted by RANSAC to
+the layer's points pinned in frame t: a homography for layer 0, the static scene (exact for camera
+rotation and for a plane), an affine map for an object's layer. An object is small and seldom one
+plane (a box shows two or three faces): a homography's projective terms fitted to its few points
+threw its hidden or mislabelled points tens of pixels off, and which points had pinned decided how
+far (the synthetic scene's box at chunk end over random tie-breaks of the mesh's neighbours:
+3.0-13.9 px with a homography, 6.7-7.0 px with an affine map).
 
-Layer 0 is where every point starts; pinned points that no layer explains and that agree among
-themselves on a homography of their own start a new layer.
+Every point keeps the layer it was last explained by, so a point that is hidden or lost is predicted
+by *its own* layer, not by whatever surrounds it now (a box behind a passing pole keeps sliding with
+the box, not with the pole or the floor). A layer with no pinned point in frame t (an object wholly
+covered) is extrapolated from its last two fits at constant velocity. Layer 0 is where every point
+starts; pinned points that no layer explains and that agree among themselves on a map of their own
+start a new layer.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ MAX_EXTRAPOLATE = 12  # frames a covered layer is carried at constant velocity, 
 
 
 def apply(H: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """Points x (n, 2) through homography H -> (n, 2) float32."""
+    """Points x (n, 2) through homography (or affine map) H -> (n, 2) float32."""
     p = np.concatenate([x, np.ones((len(x), 1))], 1) @ H.T
     return (p[:, :2] / p[:, 2:]).astype(np.float32)
 
@@ -36,7 +41,7 @@ def jacobian(H: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 
 class Layers:
-    """Layer labels of the points of one query grid and each layer's homography history."""
+    """Layer labels of the points of one query grid and each layer's map history (3x3 matrices)."""
 
     def __init__(self, n: int, min_points: int = 8, outlier_px: float = 3.0):
         self.label = np.zeros(n, np.int64)
@@ -55,7 +60,7 @@ class Layers:
         for lab in np.unique(self.label[pinned]):
             mem = pinned[self.label[pinned] == lab]
             if len(mem) >= self.min_points:
-                fit = self._ransac(q[mem], p[mem])
+                fit = self._ransac(q[mem], p[mem], affine=int(lab) > 0)
                 if fit is not None:
                     self.now[int(lab)] = fit[0]
                     if fit[1].sum() >= self.min_points:
@@ -73,7 +78,7 @@ class Layers:
         else:
             rest = pinned
         if len(rest) >= self.min_points:
-            fit = self._ransac(q[rest], p[rest])
+            fit = self._ransac(q[rest], p[rest], affine=True)
             if fit is not None and fit[1].sum() >= self.min_points:
                 self.label[rest[fit[1]]] = self._next
                 self.now[self._next] = fit[0]
@@ -119,11 +124,17 @@ class Layers:
         step = H1 @ np.linalg.inv(H0)  # frame t-1 -> t in image coordinates
         return np.linalg.matrix_power(step, k) @ H1
 
-    def _ransac(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-        """RANSAC homography x -> y and its inlier mask, or None below 4 inliers. An existing layer is
-        fitted from as few as 4 (a blurred frame pins few points): a rough homography places hidden
-        points better than none (fr1_rpy: occlusion accuracy 0.94 against 0.88 with at least 8)."""
-        H, inl = cv2.findHomography(x.astype(np.float64), y.astype(np.float64), cv2.RANSAC, self.outlier_px)
+    def _ransac(self, x: np.ndarray, y: np.ndarray, affine: bool) -> tuple[np.ndarray, np.ndarray] | None:
+        """RANSAC homography (or ``affine`` map, as a 3x3 matrix) x -> y and its inlier mask, or None
+        below 4 inliers. An existing layer is fitted from as few as 4 (a blurred frame pins few
+        points): a rough map places hidden points better than none (fr1_rpy: occlusion accuracy 0.94
+        against 0.88 with at least 8)."""
+        x, y = x.astype(np.float64), y.astype(np.float64)
+        if affine:
+            M, inl = cv2.estimateAffine2D(x, y, method=cv2.RANSAC, ransacReprojThreshold=self.outlier_px)
+            H = None if M is None else np.vstack([M, [0.0, 0.0, 1.0]])
+        else:
+            H, inl = cv2.findHomography(x, y, cv2.RANSAC, self.outlier_px)
         if H is None or inl.sum() < 4:
             return None
         return H, inl.ravel() > 0

@@ -16,18 +16,19 @@ Per frame t and point (all steps batched over the points; the README's tracker s
    position was held: the match score when pinned by its own texture, ``carried_conf`` when carried.
 4. **Layers.** The pinned points of each query grid are split into motion layers
    (:mod:`._layers`): the static scene under the camera's motion, and each object that moves on its
-   own, each with a RANSAC homography reference -> t. A point keeps the layer it was last explained
-   by (a texture-poor one follows the layer its flow moves with).
+   own, each with a RANSAC map reference -> t (a homography for the static scene, an affine map for
+   an object). A point keeps the layer it was last explained by (a texture-poor one follows the
+   layer its flow moves with).
 5. **Re-find.** A point that did not pin at its flow prediction is placed by its own layer's
-   homography plus the residuals of its nearest pinned neighbours on that layer, interpolated with a
+   map plus the residuals of its nearest pinned neighbours on that layer, interpolated with a
    robust weight (the grid is a mesh). That is drift-free, and right where the flow is not
    (texture-poor regions under fast rotation; near an occluder, which drags the flow along; an object
    behind an occluder, whose layer goes on at constant velocity). It is aligned there with a wider
    search, and a hidden textured point is also searched for exhaustively within ``refind_wide_px``
    (after a long occlusion the prediction can be far off). A point that is not visible comes back as
    soon as it matches its reference (or, texture-poor, as soon as its patch looks like itself again),
-   or when its centre window alone matches while its neighbours on the layer hold (an edge nearby
-   still covers part of its window).
+   or when its centre window alone, or one half of its window, matches while its neighbours on the
+   layer hold (an edge nearby still covers part of its window).
 6. **Mesh.** Each point's affine map is refitted to its nearest pinned neighbours on its layer
    (reference -> frame t), so templates follow rotation and foreshortening without the drift of
    chained Jacobians.
@@ -91,10 +92,25 @@ class FlowLKTracker:
         self.cfg = cfg.track
 
     def track(self, clip: Clip, queries: np.ndarray) -> Tracks:
+        T = len(clip.frames)
+        qt, quv = split_queries(queries, T)
+        # The queries are tracked in one order whatever order they come in (query frame, row,
+        # column: a grid's own order), so a point's track does not depend on it. The order decides
+        # which tiles share an alignment mosaic and which of two equally near neighbours the mesh
+        # takes, and the figures moved with it: over random orders fr1_rpy's delta_avg was 0.689-0.701
+        # (three orders; 0.719 in grid order), the synthetic scene's visibility agreement 0.935-0.952
+        # (eleven; 0.950).
+        order = np.lexsort((quv[:, 0], quv[:, 1], qt))
+        if np.any(order != np.arange(len(order))):
+            tr = self._track(clip, qt[order], quv[order])
+            back = np.argsort(order)
+            return Tracks(uv=tr.uv[:, back], vis=tr.vis[:, back], tracker=tr.tracker, conf=tr.conf[:, back])
+        return self._track(clip, qt, quv)
+
+    def _track(self, clip: Clip, qt: np.ndarray, quv: np.ndarray) -> Tracks:
         c = self.cfg
         T = len(clip.frames)
         W, H = clip.size
-        qt, quv = split_queries(queries, T)
         s = work_scale((W, H), c.work_size)
         fs = FrameStore.of(clip, s, c.flow_scale, c.flow_preset)
         N = len(quv)
@@ -183,15 +199,17 @@ class FlowLKTracker:
         textured = m.texture >= c.min_texture
         evidence = np.where(textured, (m.score < c.ncc_occluded) & (m.score_blur < c.ncc_occluded),
                             (m.mean_change > c.flat_mean_change) | (m.sd_rise > c.flat_sd_rise))
-        # A hidden textured point whose centre window matches though its whole window does not (a
-        # nearby edge covers part of it) is back, carried, where its layer was fitted in this frame and
-        # enough of its neighbours on the layer are pinned. Without that last condition a few false
-        # re-finds under fr1_rpy's fast turns pinned later and dragged their layer (at chunk end 0.62
-        # -> 0.47 on its fastest chunk); with it fr1_rpy is unchanged and the synthetic scene's
-        # visibility agreement goes 0.944 -> 0.948, re-found 0.65 -> 0.67. Outside the frame nothing is
-        # back (scores far outside it are junk: _patch.align).
-        back = (~pin2 & ~was & textured & (m.score_centre >= c.ncc_centre_back) & (fitted > 0)
-                & np.all(np.isfinite(m_pred), 1) & self._inside(m.pos))
+        # A hidden textured point whose centre window, or one half of its window, matches though its
+        # whole window does not (a nearby edge covers part of it) is back, carried, where its layer was
+        # fitted in this frame and enough of its neighbours on the layer are pinned. Without that last
+        # condition a few false re-finds under fr1_rpy's fast turns pinned later and dragged their
+        # layer (at chunk end 0.62 -> 0.47 on its fastest chunk); with it fr1_rpy is unchanged. On the
+        # synthetic scene the centre window took visibility agreement 0.944 -> 0.948 and re-found
+        # 0.65 -> 0.67; the half windows (at ncc_side_back 0.95; at 0.9 a third of the points they
+        # brought back were 5-15 px off) 0.949 -> 0.951 and 0.683 -> 0.688, each of the 44 pairs they
+        # made visible within 2 px. Outside the frame nothing is back (scores far outside it are junk: _patch.align).
+        back = (~pin2 & ~was & textured & (fitted > 0) & np.all(np.isfinite(m_pred), 1) & self._inside(m.pos)
+                & ((m.score_centre >= c.ncc_centre_back) | (m.score_side >= c.ncc_side_back)))
         back[back] = self._surroundings_held(st, t, k[back], labels) >= BACK_NEIGHBOURS
         pos = np.where((back & m.ok)[:, None], m.pos, pos)
         inside = self._inside(pos)
