@@ -141,7 +141,6 @@ class Match:
     score: np.ndarray  # (N,) NCC with the warped reference at full detail
     score_blur: np.ndarray  # (N,) the same after blurring both (robust to motion blur)
     score_centre: np.ndarray  # (N,) the sharp score over the centre window only (CENTRE px each side)
-    score_side: np.ndarray  # (N,) the best sharp score over one half of the window (centre line included)
     texture: np.ndarray  # (N,) smaller structure-tensor eigenvalue of the template (grey^2 / px)
     mean_change: np.ndarray  # (N,) |mean grey level - the reference's|
     sd_rise: np.ndarray  # (N,) grey-level spread minus the reference's
@@ -227,20 +226,26 @@ def score(ref_blur: np.ndarray, q: np.ndarray, Ainv: np.ndarray, cur: np.ndarray
         t_b = mosaic(ref_blur, q[low], half + 2, Ainv[low])
         c_b = mosaic(cur_blur, pos[low], half + 2)
         blurred[low] = ncc(t_b, c_b, _weights(half + 2))[:len(low)]
-    centre, side = sharp.copy(), sharp.copy()
+    centre = sharp.copy()
     tx = np.flatnonzero(textured)
     if len(tx):
         centre[tx] = ncc(_pick(_centre(t_c, CENTRE), tx), _pick(_centre(cur_c, CENTRE), tx), _weights(CENTRE))
-        side[tx] = _side_ncc(_pick(t_c, tx)[:, :, 0], _pick(cur_c, tx)[:, :, 0])
     return Match(pos=np.asarray(pos, np.float32), ok=np.ones(n, bool), score=sharp, score_blur=blurred,
-                 score_centre=centre, score_side=side, texture=texture, mean_change=np.abs(mc - mt)[:n],
-                 sd_rise=(sc - st_)[:n])
+                 score_centre=centre, texture=texture, mean_change=np.abs(mc - mt)[:n], sd_rise=(sc - st_)[:n])
 
 
-def _side_ncc(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(n,) the best zero-normalised cross-correlation of tiles ``a`` and ``b`` (n, S, S) over the top,
-    bottom, left and right halves of the window, each with the centre line: an occluding edge covers
-    one side of a window, so the point shows while the other side still matches (uniform weights)."""
+def side_score(ref: np.ndarray, q: np.ndarray, A: np.ndarray, cur: np.ndarray, pos: np.ndarray, half: int
+               ) -> np.ndarray:
+    """(N,) the best zero-normalised cross-correlation of the reference patches at ``q`` warped by
+    ``A`` with ``cur`` at ``pos`` over the top, bottom, left and right halves of the window, each with
+    the centre line (uniform weights): an occluding edge covers one side of a window, so the point
+    shows while the other side still matches. Computed apart from :func:`score` for the few points
+    that need it (for every textured point it was a twentieth of the tracker's time)."""
+    if not len(q):
+        return np.zeros(0, np.float32)
+    k = np.arange(len(q))
+    a = _pick(mosaic(ref, q, half, np.linalg.inv(_sane(A))), k)[:, :, 0]
+    b = _pick(mosaic(cur, pos, half), k)[:, :, 0]
     c = a.shape[1] // 2
     best = np.full(len(a), -1.0, np.float32)
     for rows, cols in ((slice(0, c + 1), slice(None)), (slice(c, None), slice(None)),

@@ -208,8 +208,9 @@ class FlowLKTracker:
         # 0.65 -> 0.67; the half windows (at ncc_side_back 0.95; at 0.9 a third of the points they
         # brought back were 5-15 px off) 0.949 -> 0.951 and 0.683 -> 0.688, each of the 44 pairs they
         # made visible within 2 px. Outside the frame nothing is back (scores far outside it are junk: _patch.align).
-        back = (~pin2 & ~was & textured & (fitted > 0) & np.all(np.isfinite(m_pred), 1) & self._inside(m.pos)
-                & ((m.score_centre >= c.ncc_centre_back) | (m.score_side >= c.ncc_side_back)))
+        back = ~pin2 & ~was & textured & (fitted > 0) & np.all(np.isfinite(m_pred), 1) & self._inside(m.pos)
+        side = np.flatnonzero(back & (m.score_centre < c.ncc_centre_back))
+        back[side] = self._side_score(fs, t, k[side], qt, q, A_new[side], m.pos[side]) >= c.ncc_side_back
         back[back] = self._surroundings_held(st, t, k[back], labels) >= BACK_NEIGHBOURS
         pos = np.where((back & m.ok)[:, None], m.pos, pos)
         inside = self._inside(pos)
@@ -230,10 +231,21 @@ class FlowLKTracker:
         ids, _, valid = st.nearest(idx, everyone, labels, c.model_neighbours)
         return (pinned[ids] & valid).sum(1) / np.maximum(valid.sum(1), 1)
 
+    def _side_score(self, fs, t, idx, qt, q, A, pos) -> np.ndarray:
+        """:func:`._patch.side_score` of points ``idx`` at ``pos`` in frame t, by reference frame."""
+        out = np.zeros(len(idx), np.float32)
+        for r in np.unique(qt[idx]):
+            sel = np.flatnonzero(qt[idx] == r)
+            out[sel] = _patch.side_score(fs.grey(r), q[idx[sel]], A[sel], fs.grey(t), pos[sel], self.cfg.half_window)
+        return out
+
     def _search(self, fs, t, idx, qt, q, pred, A, A_pin) -> tuple[_patch.Match, np.ndarray]:
         """The wide re-find: an exhaustive search within ``refind_wide_px`` of ``pred`` for the
         reference patch warped by the motion model's map and by the point's last pinned map (a
-        surface that turned while it was hidden), then alignment at the best unambiguous place."""
+        surface that turned while it was hidden), then alignment at the best unambiguous place, at
+        full resolution only: the search samples every 2 px, so the place is that near (a pyramid
+        level cost a second full-frame LK set-up per frame; on fr1_rpy delta_avg 0.719 -> 0.720,
+        on the synthetic scene visibility agreement 0.950 -> 0.951, re-found 0.680 -> 0.688)."""
         c = self.cfg
         best = np.full(len(idx), -1.0, np.float32)
         pos, A_best = pred.copy(), A.copy()
@@ -246,7 +258,7 @@ class FlowLKTracker:
                 score = np.where(margin >= c.refind_margin, score, -1.0)
                 better = score > best[sel]
                 best[sel[better]], pos[sel[better]], A_best[sel[better]] = score[better], p[better], A_try[sel[better]]
-        m = self._align(fs, t, idx, qt, q, A_best, pos, 3, 1)
+        m = self._align(fs, t, idx, qt, q, A_best, pos, 3, 0)
         m.ok &= best >= c.ncc_pin
         return m, A_best
 
