@@ -70,12 +70,15 @@ def test_fr1_rpy_against_mocap_ground_truth(shared_data):
     tracked = sum(r["tracked_pairs"] for r in rows) / sum(r["in_view"] for r in rows)
     at_end = sum(r["end_tracked"] for r in rows) / sum(r["end_pairs"] for r in rows)
     delta = float(np.mean([r["delta_avg"] for r in rows]))
-    # Measured (motion layers + wide re-find): tracked 0.87-0.99 per chunk (0.966 over all), at end
-    # 0.55-1.00 (0.936), delta_avg 0.685-0.740 (0.719 mean), AJ 0.51-0.63, OA 0.89-0.96. Which of
+    # Measured (motion layers + wide re-find): tracked 0.87-0.99 per chunk (0.967 over all), at end
+    # 0.55-1.00 (0.936), delta_avg 0.685-0.744 (0.720 mean), AJ 0.51-0.63, OA 0.89-0.96. Which of
     # two equally near grid neighbours the mesh takes moves the fastest chunk [48, 96): over random
     # tie-breaks it is tracked 0.82-0.87 and 0.26-0.62 at its end (measured on its last frame with
     # a tenth of the grid in view), while over all chunks tracked stays 0.957-0.966, at end
-    # 0.90-0.95 and delta_avg 0.712-0.720.
+    # 0.90-0.95 and delta_avg 0.712-0.720. The tracker takes the queries in grid order; three random
+    # orders (before it fixed the order; they also decide which tiles share an alignment mosaic)
+    # gave delta_avg 0.689-0.701 and the fastest chunk tracked 0.79-0.84: the must-hold 0.70 holds
+    # in grid order with a margin smaller than that spread.
     # Before (one homography): 0.83-0.99 (0.955), 0.55-1.00 (0.93), 0.674-0.741 (0.706), AJ
     # 0.49-0.63, OA 0.93-0.96. lk: 0.10-0.33, 0.00-0.02, 0.07-0.26.
     # Must hold 0.85 / 0.75 / 0.70; goal 0.95 / 0.90 / 0.80 (the ground truth's ceiling is ~0.83).
