@@ -51,7 +51,7 @@ def test_flowlk_on_the_hard_scene(hard):
     assert np.percentile(err[pinned], 90) <= 1.0  # points held by their own texture: 0.5 px
     assert np.median(err[both & ~pinned]) > np.median(err[pinned])  # conf tells the two apart
     agree = (tr.vis == gt["vis"]).mean()
-    # Measured 0.950 (goal 0.95): re-found by one half of the window as well (0.949 without it),
+    # Measured 0.951 (goal 0.95): re-found by one half of the window as well (0.949 without it),
     # by the centre window (0.944 without both), one homography 0.923. The tracker takes the queries
     # in grid order; other orders (which decide which of two equally near neighbours the mesh takes
     # and which tiles share a mosaic) moved the figure: over 11 random orders 0.935-0.952, mean
@@ -61,23 +61,23 @@ def test_flowlk_on_the_hard_scene(hard):
     # still covers on more than one side.
     assert agree >= 0.94
     found, n = reappeared(tr, gt)
-    # Measured 0.68, 0.65-0.70 over 11 random query orders, mean 0.68 (before the half-window re-find
+    # Measured 0.69, 0.65-0.70 over 11 random query orders, mean 0.68 (before the half-window re-find
     # and the objects' affine layers 0.66-0.68, mean 0.67; 0.65 without the centre window, one
     # homography 0.62; goal 0.90). Points on the plain walls (a fifth of the events) are carried
     # 5-15 px off before the pole reaches them, and with no texture of their own nothing can
     # re-find them.
     assert n > 100 and found / n >= 0.65
     lk = TRACKERS.create("lk", Config()).track(clip, q)
-    assert tr.vis[gt["vis"]].mean() >= lk.vis[gt["vis"]].mean() + 0.4  # 0.93 against 0.41
+    assert tr.vis[gt["vis"]].mean() >= lk.vis[gt["vis"]].mean() + 0.4  # 0.96 against 0.41
     assert reappeared(lk, gt)[0] < found
 
 
 def test_moving_box_keeps_its_own_motion_behind_the_pole(hard):
     """The turning box, which the pole covers almost wholly around frame 24: its points keep the
     box's motion layer (an affine map) while hidden and are searched for when it shows again.
-    Measured 6.7 px median at chunk end over its 24 points (one homography for the whole grid: 33.8
+    Measured 6.8 px median at chunk end over its 24 points (one homography for the whole grid: 33.8
     px; goal 1 px: the box's edge points lock onto the floor, its plain top face is carried). Where
-    the box's own texture pins them (affine-warped reference), they are sub-pixel: 0.53 px median.
+    the box's own texture pins them (affine-warped reference), they are sub-pixel: 0.57 px median.
 
     These figures hang on the query order, which the tracker fixes (grid order): it decides which of
     two equally near grid neighbours the mesh takes and which tiles share a mosaic. Over 11 random
@@ -96,7 +96,7 @@ def test_moving_box_keeps_its_own_motion_behind_the_pole(hard):
     assert pinned[T // 2:].sum() >= 50 and np.median(err[pinned]) <= 0.65
     end = gt["vis"][-1] & box
     assert end.sum() >= 20 and np.median(err[-1, end]) <= 8.0
-    assert tr.vis[-1, end].mean() >= 0.7  # measured 0.79, 0.79-0.83 over tie-breaks (one homography: 0.38)
+    assert tr.vis[-1, end].mean() >= 0.7  # measured 0.79, 0.67-0.83 over random query orders (one homography: 0.38)
 
 
 def test_tracks_do_not_depend_on_the_query_order(hard):
