@@ -98,8 +98,8 @@ class FlowLKTracker:
         # column: a grid's own order), so a point's track does not depend on it. The order decides
         # which tiles share an alignment mosaic and which of two equally near neighbours the mesh
         # takes, and the figures moved with it: over random orders fr1_rpy's delta_avg was 0.689-0.701
-        # (three orders; 0.719 in grid order), the synthetic scene's visibility agreement 0.935-0.952
-        # (eleven; 0.950).
+        # (three orders; 0.720 in grid order), the synthetic scene's visibility agreement 0.935-0.952
+        # (eleven; 0.951).
         order = np.lexsort((quv[:, 0], quv[:, 1], qt))
         if np.any(order != np.arange(len(order))):
             tr = self._track(clip, qt[order], quv[order])
@@ -207,7 +207,8 @@ class FlowLKTracker:
         # synthetic scene the centre window took visibility agreement 0.944 -> 0.948 and re-found
         # 0.65 -> 0.67; the half windows (at ncc_side_back 0.95; at 0.9 a third of the points they
         # brought back were 5-15 px off) 0.949 -> 0.951 and 0.683 -> 0.688, each of the 44 pairs they
-        # made visible within 2 px. Outside the frame nothing is back (scores far outside it are junk: _patch.align).
+        # made visible within 2 px. Outside the frame nothing is back (scores far outside it are junk:
+        # _patch.align).
         back = ~pin2 & ~was & textured & (fitted > 0) & np.all(np.isfinite(m_pred), 1) & self._inside(m.pos)
         side = np.flatnonzero(back & (m.score_centre < c.ncc_centre_back))
         back[side] = self._side_score(fs, t, k[side], qt, q, A_new[side], m.pos[side]) >= c.ncc_side_back
