@@ -243,9 +243,8 @@ def side_score(ref: np.ndarray, q: np.ndarray, A: np.ndarray, cur: np.ndarray, p
     that need it (for every textured point it was a twentieth of the tracker's time)."""
     if not len(q):
         return np.zeros(0, np.float32)
-    k = np.arange(len(q))
-    a = _pick(mosaic(ref, q, half, np.linalg.inv(_sane(A))), k)[:, :, 0]
-    b = _pick(mosaic(cur, pos, half), k)[:, :, 0]
+    a = mosaic(ref, q, half, np.linalg.inv(_sane(A)), cols=1)[:, :, 0]  # (N, S, S): one tile a row
+    b = mosaic(cur, pos, half, cols=1)[:, :, 0]
     c = a.shape[1] // 2
     best = np.full(len(a), -1.0, np.float32)
     for rows, cols in ((slice(0, c + 1), slice(None)), (slice(c, None), slice(None)),
