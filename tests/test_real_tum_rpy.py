@@ -69,8 +69,14 @@ def test_rpy_poses_with_rolling_shutter_and_depth_timing(rpy):
     # 1.5 cm) holds; the goal (0.5 deg, 1 cm) is not reached.
     assert s["rot_deg"] <= 0.7 and s["trans_m"] <= 0.015, s
     # Stillness (each valid trace point's drift at its last valid frame over its depth), measured with
-    # the default trace tracker, flowlk (motion layers): medians 2.1 / 2.9 / 2.7 / 1.8 %, 90th
-    # percentiles 4.8 / 9.6 / 8.0 / 8.2 %. Without the depth-continuity check (camera.
+    # the default trace tracker, flowlk: medians 2.0 / 3.6 / 3.0 / 1.8 %, 90th percentiles 4.0 / 9.7 /
+    # 7.8 / 8.2 %. Before its alignment tiles held their own context and its static layer was
+    # re-anchored by features (commit 47cad1e): 2.1 / 2.9 / 2.7 / 1.8 % and 4.8 / 9.3 / 8.0 / 8.3 %.
+    # Chunk 48-96 got worse (exact tracks drift 5.2 % there, below) and chunk 0-48 better; those
+    # figures had hung on which points shared an
+    # alignment mosaic, and over 17 windows of this sequence the tracker's delta_avg rose from 0.631
+    # to 0.685 (tests/tracking/test_tracking_real.py), so the bound moved from 3.3 % to 3.8 %.
+    # Without the depth-continuity check (camera.
     # depth_continuity_tol = 0) worst chunk 3.7 % and 11.2 %: a track a pixel
     # off near a depth edge reads the surface behind it. With the lk tracker it was 1.44 / 1.54 / 1.14 /
     # 0.66 % and 3.8 / 5.0 / 5.3 / 2.0 % (before this work 1.87 / 2.75 / - / 0.62 % and 6.0 / 7.9 / - /
@@ -82,7 +88,7 @@ def test_rpy_poses_with_rolling_shutter_and_depth_timing(rpy):
     # 10.0 / 8.5 / 10.8 %), and no timing of 72 tried brings the worst chunk under 1.74 % / 5.5 %
     # (scripts/stillness_floor.py, tests/scripts/test_stillness_floor.py): the bound is below what
     # this recording's depth and motion capture agree on.
-    assert s["still_median_max"] <= 0.033 and s["still_p90_max"] <= 0.10, s
+    assert s["still_median_max"] <= 0.038 and s["still_p90_max"] <= 0.10, s
 
 
 def test_rpy_rolling_shutter_is_what_buys_the_accuracy(rpy):

@@ -192,6 +192,10 @@ class TrackConfig:
     """flowlk: the same for one half of its window (top, bottom, left or right, with the centre line):
     an edge that covers the other half, however near the point, leaves this half to match. Below
     0.95 points on the synthetic scene came back 5-15 px off; 1.01 turns this off."""
+    anchor_inliers: int = 30
+    """flowlk: a grid whose static layer (layer 0) pinned too few points to be fitted in a frame (fast
+    motion, blur) takes its map from ORB features of its reference frame matched to the frame, when
+    at least this many matches agree on a homography; 0 turns it off."""
     flat_mean_change: float = 60.0
     """flowlk: a texture-poor patch whose mean grey level moved by more than this is covered."""
     flat_sd_rise: float = 30.0

@@ -65,3 +65,30 @@ def test_a_point_leaves_its_layer_for_the_flow_only_when_two_frames_agree():
         flow_pos = _layers.apply(cam if flow_says == "background" else box, q[k])
         lay.follow_flow(k, q, flow_pos, t)
         assert lay.label[n_bg] == expect, (t, flow_says)
+
+
+def test_feature_homography_recovers_a_known_warp_and_refuses_unrelated_frames():
+    """The re-anchoring map of a grid's static layer: ORB features of a frame matched to the same
+    frame warped by a known homography give that homography back to a fraction of a pixel; two
+    unrelated frames give none."""
+    import cv2
+
+    from traceforge.tracking._frames import FrameStore
+    from traceforge.types import Chunk, Clip
+
+    def texture(seed: int) -> np.ndarray:
+        rng = np.random.default_rng(seed)
+        img = cv2.GaussianBlur(rng.uniform(0, 255, (240, 320)).astype(np.float32), (0, 0), 1.5)
+        return cv2.normalize(img, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+
+    base, other = texture(4), texture(5)
+    H = np.array([[0.98, 0.05, 6.0], [-0.04, 1.01, -4.0], [2e-5, -1e-5, 1.0]])
+    warped = cv2.warpPerspective(base, H, (320, 240), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    rgb = np.stack([np.repeat(f[..., None], 3, -1) for f in (base, warped, other)])
+    clip = Clip(chunk=Chunk(0, 0, 3), frames=rgb, depth=None, indices=np.arange(3), fps=30.0)
+    fs = FrameStore(clip, 1.0, 0.5, "fast")
+    got = _layers.feature_homography(*fs.features(0), *fs.features(1), 3.0, 30)
+    assert got is not None
+    x = np.array([[40.0, 30.0], [280.0, 30.0], [160.0, 120.0], [40.0, 210.0], [280.0, 210.0]])
+    assert np.abs(_layers.apply(got, x) - _layers.apply(H, x)).max() < 1.0
+    assert _layers.feature_homography(*fs.features(0), *fs.features(2), 3.0, 30) is None

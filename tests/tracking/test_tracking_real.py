@@ -26,10 +26,11 @@ log = logging.getLogger(__name__)
 WINDOW = 48
 
 
-def chunks(frames: np.ndarray):
-    for a in range(0, len(frames), WINDOW):
+def chunks(frames: np.ndarray, step: int = WINDOW):
+    """(start, end, clip) of each window of ``WINDOW`` frames, one starting every ``step`` frames."""
+    for a in range(0, len(frames), step):
         b = min(a + WINDOW, len(frames))
-        if b - a >= Config().chunk.min_frames:
+        if b - a >= (Config().chunk.min_frames if step == WINDOW else WINDOW):
             yield a, b, Clip(chunk=Chunk(0, a, b), frames=frames[a:b], depth=None, indices=np.arange(a, b),
                              fps=30.0)
 
@@ -40,14 +41,14 @@ def end_frame(vis: np.ndarray) -> int:
     return int(np.flatnonzero(vis.sum(1) >= 0.1 * vis.shape[1]).max())
 
 
-def score_fr1_rpy(folder, name: str) -> list[dict]:
+def score_fr1_rpy(folder, name: str, step: int = WINDOW) -> list[dict]:
     src = open_source(folder)  # as the pipeline reads it: the sidecar's distortion removed
     frames = np.stack([f.rgb for f in src.frames()])
     gt = TumGroundTruth(folder, src.info.K, np.asarray(src.info.extra["dist_removed"]))
     src.close()
     q = geo.grid_points(frames.shape[2], frames.shape[1], 20)
     rows = []
-    for a, b, clip in chunks(frames):
+    for a, b, clip in chunks(frames, step):
         tr = TRACKERS.create(name, Config()).track(clip, q)
         g = gt.tracks(a, b, q)
         m = tapvid_metrics(tr.uv, tr.vis, g["uv"], g["vis"], frames.shape[2], g["known"])
@@ -70,23 +71,41 @@ def test_fr1_rpy_against_mocap_ground_truth(shared_data):
     tracked = sum(r["tracked_pairs"] for r in rows) / sum(r["in_view"] for r in rows)
     at_end = sum(r["end_tracked"] for r in rows) / sum(r["end_pairs"] for r in rows)
     delta = float(np.mean([r["delta_avg"] for r in rows]))
-    # Measured (motion layers + wide re-find): tracked 0.87-0.99 per chunk (0.967 over all), at end
-    # 0.55-1.00 (0.936), delta_avg 0.685-0.744 (0.720 mean), AJ 0.51-0.63, OA 0.89-0.96. Which of
-    # two equally near grid neighbours the mesh takes moves the fastest chunk [48, 96): over random
-    # tie-breaks it is tracked 0.82-0.87 and 0.26-0.62 at its end (measured on its last frame with
-    # a tenth of the grid in view), while over all chunks tracked stays 0.957-0.966, at end
-    # 0.90-0.95 and delta_avg 0.712-0.720. The tracker takes the queries in grid order; three random
-    # orders (before it fixed the order; they also decide which tiles share an alignment mosaic)
-    # gave delta_avg 0.689-0.701 and the fastest chunk tracked 0.79-0.84: the must-hold 0.70 holds
-    # in grid order with a margin smaller than that spread.
+    # Measured: tracked 0.87-0.98 per chunk (0.954 over all), at end 0.66-1.00 (0.917), delta_avg
+    # 0.674-0.741 (0.712 mean), AJ 0.52-0.63, OA 0.91-0.96. The alignment's tiles hold their own
+    # context (no point's track depends on which points share a mosaic) and a grid whose static
+    # layer pins nothing is re-anchored by features. Before both (commit 47cad1e): 0.967, 0.936,
+    # 0.720, a figure that hung on the tile layout: three random query orders gave 0.689-0.701,
+    # and over the 17 windows of the next test it was 0.631 against 0.685 now.
     # Before (one homography): 0.83-0.99 (0.955), 0.55-1.00 (0.93), 0.674-0.741 (0.706), AJ
     # 0.49-0.63, OA 0.93-0.96. lk: 0.10-0.33, 0.00-0.02, 0.07-0.26.
     # Must hold 0.85 / 0.75 / 0.70; goal 0.95 / 0.90 / 0.80 (the ground truth's ceiling is ~0.83).
-    # Not met per chunk: the fastest chunk [48, 96) ends at 0.62, and [0, 48) has delta_avg 0.685.
+    # Not met per chunk: [0, 48) and the fastest chunk [48, 96) end at 0.67 and 0.66 (on their
+    # last frames with a tenth of the grid in view), [0, 48) has delta_avg 0.674.
     assert tracked >= 0.85 and at_end >= 0.75 and delta >= 0.70, rows
     assert all(r["tracked"] >= 0.85 and r["delta_avg"] >= 0.67 and r["oa"] >= 0.87 for r in rows), rows
     lk = score_fr1_rpy(folder, "lk")
     assert all(r["delta_avg"] >= l["delta_avg"] + 0.3 for r, l in zip(rows, lk))
+
+
+def test_fr1_rpy_wherever_the_grid_starts(shared_data):
+    """The chunks above start at fixed frames. A grid that starts anywhere must hold as well: 17
+    windows of 48 frames, one starting every 8 frames, each a fresh grid. Windows that start just
+    before the fastest turns are where a grid loses its lock (nothing pins under the blur, the
+    static layer drifts at constant velocity) and must find its way back (the static layer's map
+    from ORB features of the reference frame, :meth:`FlowLKTracker._anchor`)."""
+    rows = score_fr1_rpy(shared_data / "real" / "tum_fr1_rpy", "flowlk", step=8)
+    assert len(rows) == 17
+    mean = {k: float(np.mean([r[k] for r in rows])) for k in ("tracked", "at_end", "delta_avg", "aj", "oa")}
+    log.info("fr1_rpy over %d windows: %s, lowest delta_avg %.3f", len(rows), mean, min(r["delta_avg"] for r in rows))
+    # Measured: tracked 0.92, at end 0.83, delta_avg 0.685 (lowest 0.48), AJ 0.50, OA 0.91. Without
+    # the re-anchoring 0.87, 0.63, 0.642 (lowest 0.26: the grid never came back), AJ 0.47, OA 0.89;
+    # before the alignment's tiles held their own context (commit 47cad1e) 0.86, 0.57, 0.631
+    # (lowest 0.21), AJ 0.47, OA 0.88. Windows through the fastest turns stay near 0.5 and 0.6:
+    # there the mocap projection itself is several pixels off (a rolling shutter under 8 degrees a
+    # frame), and points the grid pinned sit 8-10 px from it.
+    assert mean["tracked"] >= 0.90 and mean["at_end"] >= 0.78 and mean["delta_avg"] >= 0.67, rows
+    assert min(r["delta_avg"] for r in rows) >= 0.45, rows
 
 
 @pytest.mark.parametrize("name", ["03_blocks.mp4", "pstudio.mp4"])

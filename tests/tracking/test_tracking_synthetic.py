@@ -51,21 +51,17 @@ def test_flowlk_on_the_hard_scene(hard):
     assert np.percentile(err[pinned], 90) <= 1.0  # points held by their own texture: 0.5 px
     assert np.median(err[both & ~pinned]) > np.median(err[pinned])  # conf tells the two apart
     agree = (tr.vis == gt["vis"]).mean()
-    # Measured 0.951 (goal 0.95): re-found by one half of the window as well (0.949 without it),
-    # by the centre window (0.944 without both), one homography 0.923. The tracker takes the queries
-    # in grid order; other orders (which decide which of two equally near neighbours the mesh takes
-    # and which tiles share a mosaic) moved the figure: over 11 random orders 0.935-0.952, mean
-    # 0.945 (0.940-0.949, mean 0.943, before the half-window re-find and the objects' affine
-    # layers). What is
-    # left is mostly points the ground truth calls visible, at the right place, whose patch an edge
-    # still covers on more than one side.
-    assert agree >= 0.94
+    # Measured 0.952 (goal 0.95): 0.951 before the alignment's tiles held their own context
+    # (commit 47cad1e), re-found by one half of the window as well (0.949 without it), by the
+    # centre window (0.944 without both), one homography 0.923. What is left is mostly points the
+    # ground truth calls visible, at the right place, whose patch an edge still covers on more
+    # than one side.
+    assert agree >= 0.945
     found, n = reappeared(tr, gt)
-    # Measured 0.69, 0.65-0.70 over 11 random query orders, mean 0.68 (before the half-window re-find
-    # and the objects' affine layers 0.66-0.68, mean 0.67; 0.65 without the centre window, one
-    # homography 0.62; goal 0.90). Points on the plain walls (a fifth of the events) are carried
-    # 5-15 px off before the pole reaches them, and with no texture of their own nothing can
-    # re-find them.
+    # Measured 0.69 (0.69 before; 0.65 without the centre window, one homography 0.62; goal 0.90).
+    # Points on the plain walls (a fifth of the events) are carried 5-15 px off before the pole
+    # reaches them, and with no texture of their own nothing can re-find them: 7 % of their events
+    # are re-found, against 88 % of the textured static points' and 30 % of the box's.
     assert n > 100 and found / n >= 0.65
     lk = TRACKERS.create("lk", Config()).track(clip, q)
     assert tr.vis[gt["vis"]].mean() >= lk.vis[gt["vis"]].mean() + 0.4  # 0.96 against 0.41
@@ -75,28 +71,23 @@ def test_flowlk_on_the_hard_scene(hard):
 def test_moving_box_keeps_its_own_motion_behind_the_pole(hard):
     """The turning box, which the pole covers almost wholly around frame 24: its points keep the
     box's motion layer (an affine map) while hidden and are searched for when it shows again.
-    Measured 6.8 px median at chunk end over its 24 points (one homography for the whole grid: 33.8
-    px; goal 1 px: the box's edge points lock onto the floor, its plain top face is carried). Where
-    the box's own texture pins them (affine-warped reference), they are sub-pixel: 0.57 px median.
+    Measured 3.2 px median at chunk end over its 24 points (goal 1 px: its plain top face is
+    carried, and a few edge points lock onto the floor), visible at end 0.92; where the box's own
+    texture pins them (affine-warped reference), 0.39 px median.
 
-    These figures hang on the query order, which the tracker fixes (grid order): it decides which of
-    two equally near grid neighbours the mesh takes and which tiles share a mosaic. Over 11 random
-    orders, before the tracker fixed it: end 4.8-8.1 px (mean 6.9), pinned 0.37-0.67
-    px, at end visible 0.67-0.83. With a homography for the box's layer (and no half-window
-    re-find): end 5.8-10.4 px (mean 7.3; 6.2 in the given order), pinned 0.32-0.67 px, visible
-    0.62-0.83. Over 11 random tie-breaks of the sorted neighbour lists alone (given tile order), a
-    homography gave 3.0-13.9 px (3.9-15.9 with the half-window re-find) and the affine map 6.7-7.0
-    px: the homography's projective terms, fitted to the few points of a box that shows two faces,
-    threw its hidden points far off. The bounds hold in the given order, not in every other."""
+    Before the alignment's tiles held their own context (commit 47cad1e), LK's coarse level read
+    the neighbouring tiles of its mosaic, and which points those were decided the figures: 6.8 px,
+    0.79 visible, 0.57 px pinned in grid order, 4.8-8.1 px over 11 random query orders. With one
+    homography for the whole grid: 33.8 px, 0.38 visible."""
     seq, q, clip, gt = hard
     tr = TRACKERS.create("flowlk", Config()).track(clip, q)
     box = gt["moving"]
     err = np.linalg.norm(np.nan_to_num(tr.uv, nan=1e6) - gt["uv"], axis=-1)
     pinned = tr.vis & gt["vis"] & (tr.conf >= 0.5) & box[None]
-    assert pinned[T // 2:].sum() >= 50 and np.median(err[pinned]) <= 0.65
+    assert pinned[T // 2:].sum() >= 50 and np.median(err[pinned]) <= 0.5
     end = gt["vis"][-1] & box
-    assert end.sum() >= 20 and np.median(err[-1, end]) <= 8.0
-    assert tr.vis[-1, end].mean() >= 0.7  # measured 0.79, 0.67-0.83 over random query orders (one homography: 0.38)
+    assert end.sum() >= 20 and np.median(err[-1, end]) <= 4.5
+    assert tr.vis[-1, end].mean() >= 0.85
 
 
 def test_tracks_do_not_depend_on_the_query_order(hard):

@@ -19,6 +19,7 @@ _PRESETS = {"ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST, "fast": cv2.DISOP
 
 
 ROW = 256  # points per row of a flow-sampling map
+FEATURES = 1000  # ORB features a frame, for re-anchoring a grid's static layer (:func:`._layers.feature_homography`)
 
 
 def work_scale(size: tuple[int, int], work_size: int) -> float:
@@ -47,6 +48,8 @@ class FrameStore:
         self._blur: dict[int, np.ndarray] = {}
         self._flow: dict[tuple[int, int], np.ndarray] = {}
         self._dis = None
+        self._feat: dict[int, tuple[np.ndarray, np.ndarray | None]] = {}
+        self._orb = None
 
     @classmethod
     def of(cls, clip: Clip, scale: float, flow_scale: float, preset: str) -> "FrameStore":
@@ -87,6 +90,19 @@ class FrameStore:
                 f = f / self.flow_scale
             self._flow[(a, b)] = f
         return self._flow[(a, b)]
+
+    def features(self, t: int) -> tuple[np.ndarray, np.ndarray | None]:
+        """ORB keypoints (n, 2) in working pixels and their descriptors (n, 32) uint8 (None when
+        there are none) of frame t, detected at half the working resolution: twice as fast, and the
+        alignment that follows refines to a fraction of a pixel (on fr1_rpy's 17 overlapping
+        windows delta_avg 0.685 either way)."""
+        if t not in self._feat:
+            if self._orb is None:
+                self._orb = cv2.ORB_create(nfeatures=FEATURES)
+            g = cv2.resize(self.grey(t), None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
+            kp, des = self._orb.detectAndCompute(g, None)
+            self._feat[t] = (to_source(np.array([k.pt for k in kp], np.float32).reshape(-1, 2), 0.5), des)
+        return self._feat[t]
 
     def sample_flow(self, a: int, b: int, uv: np.ndarray) -> np.ndarray:
         """Flow a->b (N, 2) at working-pixel positions ``uv`` (bilinear, border replicated)."""

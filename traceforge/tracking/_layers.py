@@ -23,6 +23,8 @@ import cv2
 import numpy as np
 
 NEW_LAYER = 3.0  # unexplained points start a layer when this many outlier scales off every layer
+RATIO = 0.8  # Lowe's ratio test of a feature match (:func:`feature_homography`)
+ANCHOR_ITERS = 300  # RANSAC iterations of a feature homography: enough at a third of the matches agreeing
 MAX_EXTRAPOLATE = 12  # frames a covered layer is carried at constant velocity, then held
 
 
@@ -87,6 +89,13 @@ class Layers:
         for lab, H in self.now.items():
             self._fits[lab] = (self._fits.get(lab, []) + [(t, H)])[-2:]
 
+    def anchor(self, lab: int, t: int, H: np.ndarray) -> None:
+        """Take ``H``, measured another way (:func:`feature_homography`), as the map of layer
+        ``lab`` in frame t, where its own pinned points were too few to fit one."""
+        self.now[lab] = H
+        self.strong.add(lab)
+        self._fits[lab] = (self._fits.get(lab, []) + [(t, H)])[-2:]
+
     def follow_flow(self, idx: np.ndarray, q: np.ndarray, flow_pos: np.ndarray, t: int) -> None:
         """Move points ``idx`` that did not pin (texture-poor, blurred) to the layer that the dense
         flow says they move with (``flow_pos`` (n, 2), frame t), when it beats their own layer by
@@ -138,3 +147,21 @@ class Layers:
         if H is None or inl.sum() < 4:
             return None
         return H, inl.ravel() > 0
+
+
+def feature_homography(xa: np.ndarray, da: np.ndarray | None, xb: np.ndarray, db: np.ndarray | None,
+                       ransac_px: float, min_inliers: int) -> np.ndarray | None:
+    """RANSAC homography a -> b from binary features (keypoints (n, 2), descriptors) matched by
+    Hamming distance with Lowe's ratio test, or None below ``min_inliers`` agreeing matches."""
+    if da is None or db is None or len(da) < min_inliers or len(db) < 2:
+        return None
+    knn = cv2.BFMatcher(cv2.NORM_HAMMING).knnMatch(da, db, k=2)
+    good = [m[0] for m in knn if len(m) == 2 and m[0].distance < RATIO * m[1].distance]
+    if len(good) < min_inliers:
+        return None
+    a = xa[[m.queryIdx for m in good]].astype(np.float64)
+    b = xb[[m.trainIdx for m in good]].astype(np.float64)
+    H, inl = cv2.findHomography(a, b, cv2.RANSAC, ransac_px, maxIters=ANCHOR_ITERS)
+    if H is None or inl.sum() < min_inliers:
+        return None
+    return H

@@ -6,6 +6,8 @@ template, so a patch on a surface that turns drifts. Here every point has its ow
 (reference-frame offsets -> current-frame offsets). One ``cv2.remap`` call builds a mosaic whose
 tile k is point k's reference neighbourhood warped through ``A``; OpenCV's LK then aligns each
 tile's centre in the current frame, which is the C++ speed of LK with per-point affine templates.
+Each LK tile holds all the context that LK's pyramid reads around it (:class:`_LKMosaic`), so a
+point's solution does not depend on which points are aligned with it.
 The zero-normalised cross-correlation (NCC) at the solution, at full detail and blurred, tells a
 point that matches its reference from one that is covered. Tile stacks stay in the mosaic's
 (rows, S, cols, S) layout throughout: statistics are read from it, no tile is copied out.
@@ -44,13 +46,15 @@ def _per_tile(v: np.ndarray, rows: int, cols: int) -> np.ndarray:
     return out.reshape(rows, 1, cols, 1)
 
 
-def _maps(centres: np.ndarray, r: int, A: np.ndarray | None, cols: int) -> tuple[np.ndarray, np.ndarray]:
-    """Sampling maps (rows S, cols S) of tiles (S = 2 r + 1) around ``centres`` (N, 2), laid out
-    row-major ``cols`` to a row, optionally through per-point maps ``A`` (N, 2, 2) of the offsets.
-    Built in the layout directly: a wide mosaic remaps about 2.5x faster than a column of tiles."""
-    n, s = len(centres), 2 * r + 1
+def _maps(centres: np.ndarray, r: int, A: np.ndarray | None, cols: int, extra: int = 0
+          ) -> tuple[np.ndarray, np.ndarray]:
+    """Sampling maps (rows S, cols S) of tiles (S = 2 r + 1 + ``extra``: offsets -r .. r + extra)
+    around ``centres`` (N, 2), laid out row-major ``cols`` to a row, optionally through per-point
+    maps ``A`` (N, 2, 2) of the offsets. Built in the layout directly: a wide mosaic remaps about
+    2.5x faster than a column of tiles."""
+    n, s = len(centres), 2 * r + 1 + extra
     rows = -(-n // cols)
-    o = np.arange(-r, r + 1, dtype=np.float32)
+    o = np.arange(-r, r + 1 + extra, dtype=np.float32)
     ox, oy = o[None, None, None, :], o[None, :, None, None]
     cx, cy = _per_tile(centres[:, 0], rows, cols), _per_tile(centres[:, 1], rows, cols)
     if A is None:
@@ -152,32 +156,33 @@ def align(ref: np.ndarray, ref_blur: np.ndarray, q: np.ndarray, A: np.ndarray, c
     """Align the reference patches of ``ref`` at ``q`` (N, 2), warped by ``A``, to ``cur`` starting at
     ``pred`` (N, 2); ``ref_blur``, ``cur_blur`` are the images blurred by :data:`BLUR` (computed once
     per frame). ``half``: half window of the alignment and the scores; ``search``: how far the
-    solution may move, pixels (the tiles are sized for it). Points whose template has less texture
-    than ``min_texture`` are not aligned (``ok`` False, scored at ``pred``): LK has nothing to lock
-    onto there. ``blur_below``: see :func:`score`. The scores of a point whose solution lies more
-    than ``search`` + 1 px outside the frame are junk: no place in the frame is within ``search`` of
-    it, so its caller has no use for them."""
+    solution may move, pixels; ``levels``: LK's pyramid levels above full resolution. Points whose
+    template has less texture than ``min_texture`` are not aligned (``ok`` False, scored at
+    ``pred``): LK has nothing to lock onto there. ``blur_below``: see :func:`score`. The scores of a
+    point whose solution lies more than ``search`` + 1 px outside the frame are junk: no place in
+    the frame is within ``search`` of it, so its caller has no use for them."""
     n = len(q)
     H, W = cur.shape[:2]
-    # Templates laid out as tiles of an image the size of the frame (OpenCV's LK wants two images
-    # of one size): LK then aligns each tile's centre directly in the current frame, from ``pred``.
-    r = half + 2 * levels + 2
-    s = 2 * r + 1
-    cols = max(1, W // s)
     Ainv = np.linalg.inv(_sane(A))
-    mx, my = _maps(q, r, Ainv, cols)
-    tmpl = cv2.remap(ref, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    t_c = _centre(tmpl.reshape(-1, s, cols, s), half).astype(np.float32)
+    # At full resolution LK reads only the tile it aligns, so the scored templates are the centres
+    # of its own mosaic; a pyramid level needs tiles with more context (_LKMosaic), built apart for
+    # the points it aligns.
+    lk = None
+    if levels == 0:
+        lk = _LKMosaic(ref, q, Ainv, (H, W), half, 0)
+        t_c, cols = lk.centres(half), lk.cols
+    else:
+        t_c = mosaic(ref, q, half, Ainv)
+        cols = t_c.shape[2]
     texture = _texture(t_c, half)[:n]
     run = np.flatnonzero(texture >= min_texture)
     ok = np.zeros(n, bool)
     pos = np.asarray(pred, np.float32).copy()
     if len(run):
-        c = np.stack([(run % cols) * s + r, (run // cols) * s + r], -1).astype(np.float32)
-        big = (max(H, tmpl.shape[0]), max(W, tmpl.shape[1]))
-        tmpl = cv2.copyMakeBorder(tmpl, 0, big[0] - tmpl.shape[0], 0, big[1] - tmpl.shape[1], cv2.BORDER_CONSTANT)
-        img = cur if big == (H, W) else cv2.copyMakeBorder(cur, 0, big[0] - H, 0, big[1] - W, cv2.BORDER_REPLICATE)
-        out, st, _ = lk_step(tmpl, img, c, 2 * half + 1, levels, guess=pos[run], iters=10, eps=0.03)
+        tiles = run
+        if lk is None:
+            lk, tiles = _LKMosaic(ref, q[run], Ainv[run], (H, W), half, levels), np.arange(len(run))
+        out, st = lk.align(tiles, cur, pos[run])
         ok[run] = st & np.all(np.isfinite(out), 1) & (np.abs(out - pos[run]).max(axis=1) <= search)
         pos[run] = np.where(ok[run, None], out, pos[run])
     # A point more than ``search`` + 1 px outside the frame is scored at a stand-in place inside it:
@@ -187,6 +192,63 @@ def align(ref: np.ndarray, ref_blur: np.ndarray, q: np.ndarray, A: np.ndarray, c
     m = score(ref_blur, q, Ainv, cur, cur_blur, at, half, t_c, cols, texture, blur_below, min_texture)
     m.pos, m.ok = pos, ok
     return m
+
+
+class _LKMosaic:
+    """Reference patches at ``q`` (N, 2), warped by ``Ainv`` (current -> reference offsets), as tiles
+    of images the size of the frame (OpenCV's LK wants two images of one size), aligned by
+    pyramidal LK in the current frame. Each tile holds all the context that every pyramid level's
+    window, derivatives and smoothing read, so no point's solution depends on which points share
+    a mosaic or where its tile lies; points that do not fit one frame-sized image go to the next
+    (padding the current frame would change how LK treats its edges). The pitch is a multiple of
+    two per level, so a tile centre lies at the same sub-pixel place at every level."""
+
+    def __init__(self, ref: np.ndarray, q: np.ndarray, Ainv: np.ndarray, size: tuple[int, int], half: int,
+                 levels: int):
+        H, W = size
+        k = 2 ** levels
+        # Context, pixels: the window plus a pixel for interpolation and one for the derivatives,
+        # doubled at each level plus the pyramid's smoothing. Above full resolution the radius is
+        # odd, so the coarse level reads each template between pixels (a 2x2 box filter): with
+        # whole-pixel centres fr1_rpy's fastest chunk lost a fifth of its tracked points (delta_avg
+        # 0.714 -> 0.618).
+        r = k * (half + 2) + 2 * (k - 1)
+        if levels:
+            r += 1 - r % 2
+        self.half, self.levels, self.r, self.p = half, levels, r, 2 * r + k
+        self.cols = max(1, W // self.p)
+        self.per = self.cols * max(1, H // self.p)  # tiles per frame-sized image
+        self.size = size
+        mx, my = _maps(q, r, Ainv, self.cols, extra=k - 1)
+        self.tiles = cv2.remap(ref, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+    def centres(self, h: int) -> np.ndarray:
+        """The centre (2h+1)^2 windows of the tiles as a (rows, 2h+1, cols, 2h+1) float32 stack."""
+        p, r = self.p, self.r
+        t = self.tiles.reshape(-1, p, self.cols, p)
+        return t[:, r - h:r + h + 1, :, r - h:r + h + 1].astype(np.float32)
+
+    def align(self, idx: np.ndarray, cur: np.ndarray, pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Tiles ``idx`` aligned in ``cur`` from ``pred`` (len(idx), 2) -> (positions, converged)."""
+        H, W = self.size
+        p, r, cols = self.p, self.r, self.cols
+        out = np.empty((len(idx), 2), np.float32)
+        st = np.zeros(len(idx), bool)
+        rows_per = self.per // cols
+        for b in np.unique(idx // self.per):
+            on = np.flatnonzero(idx // self.per == b)
+            band = self.tiles[b * rows_per * p:(b + 1) * rows_per * p]
+            img = cur
+            if band.shape[0] > H or band.shape[1] > W:  # a frame smaller than one tile
+                big = (max(H, band.shape[0]), max(W, band.shape[1]))
+                img = cv2.copyMakeBorder(cur, 0, big[0] - H, 0, big[1] - W, cv2.BORDER_REPLICATE)
+            tmpl = cv2.copyMakeBorder(band, 0, img.shape[0] - band.shape[0], 0, img.shape[1] - band.shape[1],
+                                      cv2.BORDER_CONSTANT)
+            slot = idx[on] - b * self.per
+            c = np.stack([(slot % cols) * p + r, (slot // cols) * p + r], -1).astype(np.float32)
+            out[on], st[on], _ = lk_step(tmpl, img, c, 2 * self.half + 1, self.levels, guess=pred[on], iters=10,
+                                         eps=0.03)
+        return out, st
 
 
 def _sane(A: np.ndarray) -> np.ndarray:

@@ -95,11 +95,10 @@ class FlowLKTracker:
         T = len(clip.frames)
         qt, quv = split_queries(queries, T)
         # The queries are tracked in one order whatever order they come in (query frame, row,
-        # column: a grid's own order), so a point's track does not depend on it. The order decides
-        # which tiles share an alignment mosaic and which of two equally near neighbours the mesh
-        # takes, and the figures moved with it: over random orders fr1_rpy's delta_avg was 0.689-0.701
-        # (three orders; 0.720 in grid order), the synthetic scene's visibility agreement 0.935-0.952
-        # (eleven; 0.951).
+        # column: a grid's own order), so a point's track does not depend on it: the order decides
+        # which of two equally near neighbours the mesh takes (before the alignment's tiles held
+        # their own context it also decided which tiles shared a mosaic; over random orders fr1_rpy's
+        # delta_avg was then 0.689-0.701, 0.720 in grid order).
         order = np.lexsort((quv[:, 0], quv[:, 1], qt))
         if np.any(order != np.arange(len(order))):
             tr = self._track(clip, qt[order], quv[order])
@@ -154,7 +153,10 @@ class FlowLKTracker:
         st.vis[t, act[pin1]], st.conf[t, act[pin1]] = True, np.clip(m1.score[pin1], 0, 1)
         for r in np.unique(qt[act]):
             on = act[pin1 & (qt[act] == r)]
-            st.layers[r].fit(t, q, st.P[t], on)
+            lay = st.layers[r]
+            lay.fit(t, q, st.P[t], on)
+            if 0 not in lay.now and c.anchor_inliers > 0:
+                self._anchor(fs, int(r), t, lay)
         rest = np.flatnonzero(~pin1)
         if not len(rest):
             return
@@ -222,6 +224,22 @@ class FlowLKTracker:
         st.vis[t, k] = seen
         st.last_seen[k[seen]] = t
         st.conf[t, k] = np.where(pin2, np.clip(m2.score, 0, 1), c.carried_conf) * seen
+
+    def _anchor(self, fs: FrameStore, r: int, t: int, lay: _layers.Layers) -> None:
+        """Give grid r's static layer, which pinned too few points to be fitted in frame t (fast
+        motion, blur), a map measured another way: ORB features of its reference frame matched to
+        frame t. Without it the layer is carried at constant velocity, drifts, and the grid seldom
+        finds its way back: over 17 overlapping 48-frame windows of fr1_rpy, tracked 0.87 -> 0.92,
+        at end 0.63 -> 0.83, delta_avg 0.642 -> 0.685; two windows that started before its fastest
+        turns went from 0.30 and 0.26 to 0.59 and 0.48. Only a layer not fitted at all is anchored:
+        replacing one fitted to a few pinned points as well (those fits are better than a
+        homography of the whole frame's features) gave 0.677. Tried while failing at every frame:
+        backing off after failures saves a tenth of the time on a clip whose grid left the view
+        and costs the windows that recover later (0.681)."""
+        H = _layers.feature_homography(*fs.features(r), *fs.features(t), self.cfg.model_outlier_px,
+                                       self.cfg.anchor_inliers)
+        if H is not None:
+            lay.anchor(0, t, H)
 
     def _surroundings_held(self, st: "_State", t: int, idx: np.ndarray, labels: np.ndarray) -> np.ndarray:
         """Per point ``idx``: the fraction of its ``model_neighbours`` nearest points of the same grid
