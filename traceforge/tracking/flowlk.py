@@ -50,10 +50,10 @@ from ..registry import TRACKERS
 from ..types import Clip, Tracks
 from . import _layers, _patch
 from ._frames import FrameStore, to_source, to_work, work_scale
+from ._state import State, layer_labels
 
 log = logging.getLogger(__name__)
 MAX_SEARCH = 256  # hidden points searched for per frame, at most
-NEAR_FIRST = 48  # a point's nearest neighbours looked through first for its allowed ones (_State.nearest)
 BACK_NEIGHBOURS = 0.35  # pinned fraction of its layer neighbours a point re-found by its centre needs
 
 
@@ -115,7 +115,7 @@ class FlowLKTracker:
         N = len(quv)
         q = to_work(quv, s).astype(np.float32)
         self._lo, self._hi = to_work(np.zeros(2), s), to_work(np.array([W - 1.0, H - 1.0]), s)
-        st = _State(T, N)
+        st = State(T, N)
         st.layers = {int(r): _layers.Layers(N, outlier_px=c.model_outlier_px) for r in np.unique(qt)}
         st.sort_neighbours(q, qt)
         for t in range(T):
@@ -138,7 +138,7 @@ class FlowLKTracker:
             uv[qt[k], k] = quv[k]
         return Tracks(uv=uv.astype(np.float32), vis=vis, tracker="flowlk", conf=np.where(vis, st.conf, 0.0))
 
-    def _step(self, fs: FrameStore, t: int, act: np.ndarray, qt, q, st: "_State") -> None:
+    def _step(self, fs: FrameStore, t: int, act: np.ndarray, qt, q, st: State) -> None:
         c = self.cfg
         prev = st.P[t - 1, act]
         known = np.all(np.isfinite(prev), 1)
@@ -170,7 +170,7 @@ class FlowLKTracker:
         # Measured and dropped: a local affine model of the nearest pinned points as a second
         # hypothesis (verified by its match score) let false matches pin on fr1_rpy (delta_avg 0.64
         # against 0.70), and the flow alone for carried points drifts (0.61).
-        labels = _layer_labels(st, qt)  # final for this frame: the model and the re-find share them
+        labels = layer_labels(st, qt)  # final for this frame: the model and the re-find share them
         m_pred, A_m, fitted = self._motion_model(k, st, t, qt, q, labels)
         m2 = self._align(fs, t, k, qt, q, A_m, m_pred, c.refind_px, 1)
         has_m = np.all(np.isfinite(m_pred), 1)
@@ -241,7 +241,7 @@ class FlowLKTracker:
         if H is not None:
             lay.anchor(0, t, H)
 
-    def _surroundings_held(self, st: "_State", t: int, idx: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    def _surroundings_held(self, st: State, t: int, idx: np.ndarray, labels: np.ndarray) -> np.ndarray:
         """Per point ``idx``: the fraction of its ``model_neighbours`` nearest points of the same grid
         and motion layer (``labels``, every point's) that are pinned in frame t (so far)."""
         c = self.cfg
@@ -281,14 +281,14 @@ class FlowLKTracker:
         m.ok &= best >= c.ncc_pin
         return m, A_best
 
-    def _mesh_affine(self, st: "_State", t: int, act: np.ndarray, qt, q) -> None:
+    def _mesh_affine(self, st: State, t: int, act: np.ndarray, qt, q) -> None:
         """Replace the chained affine maps by a fit, from the reference to frame t, to the nearest
         pinned points of the same reference frame and motion layer: chaining flow Jacobians drifts,
         the mesh does not, and a point on a turning box takes its map from the box, not the floor.
         One batched fit for the points of every grid and layer."""
         c = self.cfg
         pinned = st.vis[t] & (st.conf[t] >= c.pinned_conf)
-        lab = _layer_labels(st, qt)
+        lab = layer_labels(st, qt)
         rows = act[np.all(np.isfinite(st.P[t, act]), 1)]
         if not len(rows):
             return
@@ -358,7 +358,7 @@ class FlowLKTracker:
         J[:, :, 1] = (f[:, 2] - f[:, 3]) / (2 * h)
         return np.eye(2, dtype=np.float32)[None] + np.clip(J, -0.3, 0.3)
 
-    def _motion_model(self, gone, st: "_State", t, qt, q, labels) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _motion_model(self, gone, st: State, t, qt, q, labels) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Positions (n, 2), linear maps (n, 2, 2) and fit (n,: 0 carried on, 1 few inliers, 2 fitted)
         in frame t of points ``gone`` from their motion layer
         (:mod:`._layers`): the layer's homography reference -> t plus the residuals of the nearest
@@ -395,90 +395,3 @@ class FlowLKTracker:
                 w = w / (1.0 + (dev / c.model_outlier_px) ** 2)
                 pred[rows] += np.einsum("nk,nki->ni", w, rn) / w.sum(1, keepdims=True)
         return pred, M, fitted
-
-def _layer_labels(st: "_State", qt: np.ndarray) -> np.ndarray:
-    """Every point's motion-layer label (N,) in its own grid's layers."""
-    out = np.empty(len(qt), np.int64)
-    for r in np.unique(qt):
-        on = qt == r
-        out[on] = st.layers[int(r)].label[on]
-    return out
-
-
-class _State:
-    """Per-point tracking state: positions (working pixels, kept while occluded as predictions),
-    visibility, confidence and current affine map (reference offsets -> current offsets)."""
-
-    def __init__(self, T: int, N: int):
-        self.P = np.full((T, N, 2), np.nan, np.float32)
-        self.vis = np.zeros((T, N), bool)
-        self.conf = np.zeros((T, N), np.float32)
-        self.A = np.tile(np.eye(2, dtype=np.float32), (N, 1, 1))
-        self.A_pin = self.A.copy()  # each point's map when it was last pinned by its own texture
-        self.layers: dict[int, _layers.Layers] = {}  # per query frame: the grid's motion layers
-        self.last_seen = np.zeros(N, np.int64)  # each point's last visible frame (its query frame at first)
-        self.cand = np.zeros((N, 0), np.int64)  # (N, M) each point's nearest in its own grid, nearest first
-        self.cand_d = np.zeros((N, 0))  # (N, M) their distances in the reference frame, pixels
-        self._grid = np.zeros(N, np.int64)  # each point's grid (query frame)
-        self._q = np.zeros((N, 2))  # each point's position in its reference frame
-
-    def sort_neighbours(self, q: np.ndarray, qt: np.ndarray) -> None:
-        """Sort every point's ``NEAR_FIRST`` nearest neighbours in its own grid once: the grid does not
-        move in its reference frame, so a frame mostly picks the allowed ones from these lists
-        (:meth:`nearest`; a partial sort of every point against every other, every frame, was a fifth
-        of the time with many grids)."""
-        N = len(qt)
-        M = min(NEAR_FIRST, max(0, max((int((qt == r).sum()) for r in np.unique(qt)), default=1) - 1))
-        self.cand = np.repeat(np.arange(N)[:, None], M, 1)
-        self.cand_d = np.full((N, M), np.inf)
-        for r in np.unique(qt):
-            idx = np.flatnonzero(qt == r)
-            x = q[idx].astype(np.float64)
-            D = np.linalg.norm(x[None] - x[:, None], axis=-1)
-            np.fill_diagonal(D, np.inf)
-            # Nearest first; among equally near ones (the grid is regular) the later one in the grid.
-            # Any tie-break is arbitrary and the figures move with it: their spread over random ones
-            # is in the tracking tests' comments.
-            later = np.broadcast_to(-np.arange(len(D)), D.shape)
-            order = np.lexsort((later, D), axis=1)[:, :-1]  # self (inf) last, dropped
-            d = np.take_along_axis(D, order, 1)
-            m = min(M, order.shape[1])
-            self.cand[idx, :m], self.cand_d[idx, :m] = idx[order[:, :m]], d[:, :m]
-            self._grid[idx], self._q[idx] = r, x
-
-    def nearest(self, rows: np.ndarray, allowed: np.ndarray, label: np.ndarray, k: int
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The ``k`` nearest points to each of ``rows`` among those of its own grid that are
-        ``allowed`` ((N,) bool) and share its ``label`` ((N,) int), by distance in the grid's
-        reference frame; never the point itself. Returns (ids, distances, valid), each (n, k); where
-        fewer than k qualify, the rest are invalid, name the point itself and lie at infinity."""
-        rows = np.asarray(rows, np.int64)
-        ids = np.repeat(rows[:, None], k, 1)
-        dist = np.full(ids.shape, np.inf)
-        valid = np.zeros(ids.shape, bool)
-        c = self.cand[rows]
-        hit = allowed[c] & (label[c] == label[rows][:, None]) & (c != rows[:, None])
-        enough = hit.sum(1) >= k
-        if k and enough.any():  # exactly k within the first M: row-major order keeps them nearest first
-            h = hit[enough]
-            col = np.nonzero(h & (np.cumsum(h, 1) <= k))[1].reshape(-1, k)
-            e = np.flatnonzero(enough)
-            ids[e], dist[e], valid[e] = (np.take_along_axis(c[e], col, 1),
-                                         np.take_along_axis(self.cand_d[rows[e]], col, 1), True)
-        few = np.flatnonzero(~enough)  # too few within the first M: rank the qualifying ones directly
-        key = self._grid[rows[few]] * (int(label.max(initial=0)) + 1) + label[rows[few]]
-        for g in np.unique(key):
-            j = few[key == g]
-            src = np.flatnonzero(allowed & (self._grid == self._grid[rows[j[0]]]) & (label == label[rows[j[0]]]))
-            if not len(src):
-                continue
-            # The same distances and the same tie-break (the later grid point first) as the sorted lists.
-            d = np.linalg.norm(self._q[src][None] - self._q[rows[j]][:, None], axis=-1)
-            d[src[None] == rows[j][:, None]] = np.inf
-            order = np.lexsort((np.broadcast_to(-src, d.shape), d), axis=1)[:, :k]
-            n = order.shape[1]
-            d_k = np.take_along_axis(d, order, 1)
-            v = np.isfinite(d_k)
-            ids[j, :n] = np.where(v, src[order], ids[j, :n])
-            dist[j, :n], valid[j, :n] = d_k, v
-        return ids, dist, valid
