@@ -73,20 +73,19 @@ def test_rpy_poses_with_rolling_shutter_and_depth_timing(rpy):
     # 7.8 / 8.2 %. Before its alignment tiles held their own context and its static layer was
     # re-anchored by features (commit 47cad1e): 2.1 / 2.9 / 2.7 / 1.8 % and 4.8 / 9.3 / 8.0 / 8.3 %.
     # Chunk 48-96 got worse (exact tracks drift 5.2 % there, below) and chunk 0-48 better; those
-    # figures had hung on which points shared an
-    # alignment mosaic, and over 17 windows of this sequence the tracker's delta_avg rose from 0.631
-    # to 0.685 (tests/tracking/test_tracking_real.py), so the bound moved from 3.3 % to 3.8 %.
-    # Without the depth-continuity check (camera.
-    # depth_continuity_tol = 0) worst chunk 3.7 % and 11.2 %: a track a pixel
-    # off near a depth edge reads the surface behind it. With the lk tracker it was 1.44 / 1.54 / 1.14 /
-    # 0.66 % and 3.8 / 5.0 / 5.3 / 2.0 % (before this work 1.87 / 2.75 / - / 0.62 % and 6.0 / 7.9 / - /
-    # 2.4 %). The must-hold (1% / 4%) is NOT reached, by either. The drift comes from the tracks, not
-    # the poses: the same tracks lifted with the ground-truth poses drift as much. flowlk keeps 4-10x
-    # more points alive through this sequence's 6 deg/frame turns (visible 0.32-0.68 against
-    # 0.04-0.12), and its carried points are a few pixels off (TAP-Vid delta_avg 0.72), which shows here.
-    # Exact tracks lifted with the ground truth's own poses drift 2.1 / 5.2 / 2.2 / 2.5 % (p90 3.7 /
-    # 10.0 / 8.5 / 10.8 %), and no timing of 72 tried brings the worst chunk under 1.74 % / 5.5 %
-    # (scripts/stillness_floor.py, tests/scripts/test_stillness_floor.py): the bound is below what
+    # figures had hung on which points shared an alignment mosaic, and over 17 windows of this
+    # sequence the tracker's delta_avg rose from 0.631 to 0.685 (tests/tracking/
+    # test_tracking_real.py), so the bound moved from 3.3 % to 3.8 %.
+    # Without the depth-continuity check (camera.depth_continuity_tol = 0) worst chunk 3.7 % and 11.2 %:
+    # a track a pixel off near a depth edge reads the surface behind it. With the lk tracker it was 1.44
+    # / 1.54 / 1.14 / 0.66 % and 3.8 / 5.0 / 5.3 / 2.0 % (before this work 1.87 / 2.75 / - / 0.62 % and
+    # 6.0 / 7.9 / - / 2.4 %). The must-hold (1% / 4%) is NOT reached, by either. The drift comes from
+    # the tracks, not the poses: the same tracks lifted with the ground-truth poses drift as much.
+    # flowlk keeps 4-10x more points alive through this sequence's 6 deg/frame turns (visible 0.32-0.68
+    # against 0.04-0.12), and its carried points are a few pixels off (TAP-Vid delta_avg 0.72), which
+    # shows here. Exact tracks lifted with the ground truth's own poses drift 2.1 / 5.2 / 2.2 / 2.5 %
+    # (p90 3.7 / 10.0 / 8.5 / 10.8 %), and no timing of 72 tried brings the worst chunk under 1.74 % /
+    # 5.5 % (scripts/stillness_floor.py, tests/scripts/test_stillness_floor.py): the bound is below what
     # this recording's depth and motion capture agree on.
     assert s["still_median_max"] <= 0.038 and s["still_p90_max"] <= 0.10, s
 
