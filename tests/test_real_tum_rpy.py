@@ -74,7 +74,7 @@ def test_rpy_poses_with_rolling_shutter_and_depth_timing(rpy):
     # re-anchored by features (commit 47cad1e): 2.1 / 2.9 / 2.7 / 1.8 % and 4.8 / 9.3 / 8.0 / 8.3 %.
     # Chunk 48-96 got worse (exact tracks drift 5.2 % there, below) and chunk 0-48 better; those
     # figures had hung on which points shared an alignment mosaic, and over 17 windows of this
-    # sequence the tracker's delta_avg rose from 0.631 to 0.685 (tests/tracking/
+    # sequence the tracker's delta_avg rose from 0.631 to 0.681 (tests/tracking/
     # test_tracking_real.py), so the bound moved from 3.3 % to 3.8 %.
     # Without the depth-continuity check (camera.depth_continuity_tol = 0) worst chunk 3.7 % and 11.2 %:
     # a track a pixel off near a depth edge reads the surface behind it. With the lk tracker it was 1.44

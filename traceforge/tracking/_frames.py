@@ -95,7 +95,7 @@ class FrameStore:
         """ORB keypoints (n, 2) in working pixels and their descriptors (n, 32) uint8 (None when
         there are none) of frame t, detected at half the working resolution: twice as fast, and the
         alignment that follows refines to a fraction of a pixel (on fr1_rpy's 17 overlapping
-        windows delta_avg 0.685 either way)."""
+        windows, re-anchoring at every frame, delta_avg 0.684 at full resolution, 0.685 at half)."""
         if t not in self._feat:
             if self._orb is None:
                 self._orb = cv2.ORB_create(nfeatures=FEATURES)

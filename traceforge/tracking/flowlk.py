@@ -155,8 +155,8 @@ class FlowLKTracker:
             on = act[pin1 & (qt[act] == r)]
             lay = st.layers[r]
             lay.fit(t, q, st.P[t], on)
-            if 0 not in lay.now and c.anchor_inliers > 0:
-                self._anchor(fs, int(r), t, lay)
+            if 0 not in lay.now and c.anchor_inliers > 0 and t >= st.anchor_next.get(int(r), 0):
+                self._anchor(fs, int(r), t, lay, st)
         rest = np.flatnonzero(~pin1)
         if not len(rest):
             return
@@ -225,21 +225,27 @@ class FlowLKTracker:
         st.last_seen[k[seen]] = t
         st.conf[t, k] = np.where(pin2, np.clip(m2.score, 0, 1), c.carried_conf) * seen
 
-    def _anchor(self, fs: FrameStore, r: int, t: int, lay: _layers.Layers) -> None:
+    def _anchor(self, fs: FrameStore, r: int, t: int, lay: _layers.Layers, st: State) -> None:
         """Give grid r's static layer, which pinned too few points to be fitted in frame t (fast
         motion, blur), a map measured another way: ORB features of its reference frame matched to
         frame t. Without it the layer is carried at constant velocity, drifts, and the grid seldom
         finds its way back: over 17 overlapping 48-frame windows of fr1_rpy, tracked 0.87 -> 0.92,
-        at end 0.63 -> 0.83, delta_avg 0.642 -> 0.685; two windows that started before its fastest
-        turns went from 0.30 and 0.26 to 0.59 and 0.48. Only a layer not fitted at all is anchored:
+        at end 0.63 -> 0.84, delta_avg 0.642 -> 0.681; two windows that started before its fastest
+        turns went from 0.30 and 0.26 to 0.55 and 0.46. Only a layer not fitted at all is anchored:
         replacing one fitted to a few pinned points as well (those fits are better than a
-        homography of the whole frame's features) gave 0.677. Tried while failing at every frame:
-        backing off after failures saves a tenth of the time on a clip whose grid left the view
-        and costs the windows that recover later (0.681)."""
+        homography of the whole frame's features) gave 0.677. After three failures in a row it is
+        tried every second frame, after six every fourth: a grid that left the view (the bench
+        clip's) costs a tenth less time (24.3 -> 22.4 ms a frame), and the windows 0.685 -> 0.681;
+        doubling the wait after each failure (up to 8 frames) cost the windows that recover later
+        (0.677)."""
         H = _layers.feature_homography(*fs.features(r), *fs.features(t), self.cfg.model_outlier_px,
                                        self.cfg.anchor_inliers)
         if H is not None:
             lay.anchor(0, t, H)
+            st.anchor_fails[r] = 0
+            return
+        n = st.anchor_fails[r] = st.anchor_fails.get(r, 0) + 1
+        st.anchor_next[r] = t + (1 if n < 3 else 2 if n < 6 else 4)
 
     def _surroundings_held(self, st: State, t: int, idx: np.ndarray, labels: np.ndarray) -> np.ndarray:
         """Per point ``idx``: the fraction of its ``model_neighbours`` nearest points of the same grid
