@@ -43,8 +43,9 @@ JOB_SETTABLE: dict[str, dict[str, Spec]] = {
               "search_px": (int, 0, 64), "refind_px": (int, 0, 128), "jacobian_px": (float, 0.5, 64.0),
               "min_texture": (float, 0.0, 255.0), "ncc_pin": (float, -1.0, 1.0), "ncc_occluded": (float, -1.0, 1.0),
               "ncc_centre_back": (float, -1.0, 1.01), "ncc_side_back": (float, -1.0, 1.01),
-              "anchor_inliers": (int, 0, 1000), "flat_mean_change": (float, 0.0, 255.0), "flat_sd_rise": (float, 0.0, 255.0), "carried_conf": _FRAC,
-              "pinned_conf": _FRAC, "model_outlier_px": _PX, "model_reach_px": _PX},
+              "anchor_inliers": (int, 0, 1000), "flat_mean_change": (float, 0.0, 255.0),
+              "flat_sd_rise": (float, 0.0, 255.0), "carried_conf": _FRAC, "pinned_conf": _FRAC,
+              "model_outlier_px": _PX, "model_reach_px": _PX},
     "camera": {
         "depth_min": (float, 0.0, 1000.0), "depth_max": (float, 0.0, 1000.0), "depth_edge_tol": _FRAC,
         "ransac_px": _PX, "min_inliers": (int, 3, 10_000), "max_reproj_px": _PX, "keyframe_every": (int, 1, 1000),

@@ -101,7 +101,8 @@ class FrameStore:
                 self._orb = cv2.ORB_create(nfeatures=FEATURES)
             g = cv2.resize(self.grey(t), None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
             kp, des = self._orb.detectAndCompute(g, None)
-            self._feat[t] = (to_source(np.array([k.pt for k in kp], np.float32).reshape(-1, 2), 0.5), des)
+            xy = np.array([k.pt for k in kp], np.float32).reshape(-1, 2)
+            self._feat[t] = (to_source(xy, 0.5), des)  # half-size pixels -> working pixels
         return self._feat[t]
 
     def sample_flow(self, a: int, b: int, uv: np.ndarray) -> np.ndarray:

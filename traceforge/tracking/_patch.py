@@ -210,8 +210,8 @@ class _LKMosaic:
         # Context, pixels: the window plus a pixel for interpolation and one for the derivatives,
         # doubled at each level plus the pyramid's smoothing. Above full resolution the radius is
         # odd, so the coarse level reads each template between pixels (a 2x2 box filter): with
-        # whole-pixel centres fr1_rpy's fastest chunk lost a fifth of its tracked points (delta_avg
-        # 0.714 -> 0.618).
+        # whole-pixel centres fr1_rpy's fastest chunk [48, 96) was tracked 0.87 -> 0.78, delta_avg
+        # 0.714 -> 0.618.
         r = k * (half + 2) + 2 * (k - 1)
         if levels:
             r += 1 - r % 2
