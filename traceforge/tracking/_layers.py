@@ -87,13 +87,17 @@ class Layers:
                 self.strong.add(self._next)
                 self._next += 1
         for lab, H in self.now.items():
-            self._fits[lab] = (self._fits.get(lab, []) + [(t, H)])[-2:]
+            self._record(lab, t, H)
 
     def anchor(self, lab: int, t: int, H: np.ndarray) -> None:
         """Take ``H``, measured another way (:func:`feature_homography`), as the map of layer
         ``lab`` in frame t, where its own pinned points were too few to fit one."""
         self.now[lab] = H
         self.strong.add(lab)
+        self._record(lab, t, H)
+
+    def _record(self, lab: int, t: int, H: np.ndarray) -> None:
+        """Keep layer ``lab``'s last two maps, the history :meth:`homography` extrapolates from."""
         self._fits[lab] = (self._fits.get(lab, []) + [(t, H)])[-2:]
 
     def follow_flow(self, idx: np.ndarray, q: np.ndarray, flow_pos: np.ndarray, t: int) -> None:

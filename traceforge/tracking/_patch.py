@@ -90,9 +90,10 @@ def _pick(t: np.ndarray, k: np.ndarray) -> np.ndarray:
     return t[k // cols, :, k % cols, :][:, :, None, :]
 
 
-def _centre(t: np.ndarray, h: int) -> np.ndarray:
-    """The centre (2h+1)^2 window of every tile of a (rows, S, cols, S) stack (a view)."""
-    c = t.shape[1] // 2
+def _centre(t: np.ndarray, h: int, c: int | None = None) -> np.ndarray:
+    """The (2h+1)^2 window around offset ``c`` (default: the middle) of every tile of a (rows, S,
+    cols, S) stack (a view)."""
+    c = t.shape[1] // 2 if c is None else c
     return t[:, c - h:c + h + 1, :, c - h:c + h + 1]
 
 
@@ -224,9 +225,7 @@ class _LKMosaic:
 
     def centres(self, h: int) -> np.ndarray:
         """The centre (2h+1)^2 windows of the tiles as a (rows, 2h+1, cols, 2h+1) float32 stack."""
-        p, r = self.p, self.r
-        t = self.tiles.reshape(-1, p, self.cols, p)
-        return t[:, r - h:r + h + 1, :, r - h:r + h + 1].astype(np.float32)
+        return _centre(self.tiles.reshape(-1, self.p, self.cols, self.p), h, self.r).astype(np.float32)
 
     def align(self, idx: np.ndarray, cur: np.ndarray, pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Tiles ``idx`` aligned in ``cur`` from ``pred`` (len(idx), 2) -> (positions, converged)."""
