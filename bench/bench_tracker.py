@@ -7,7 +7,8 @@ The frames are the real TUM fr1_rpy clip (fast hand-held rotation; ../shared/dat
 resized to each size, else a synthetic orbit rendered here. Decoding is the same frames written
 as an H.264 mp4 and decoded back with the project's reader. Each repeat tracks a fresh clip (no
 cached flow). OpenCV runs single-threaded (``cv2.setNumThreads(1)``). Target: flowlk <= 12 ms per
-frame at 640x480.
+frame at 640x480. The same clip with 25 points shows the part of the cost that does not grow with
+the points (flow, the alignment calls' set-up, re-anchoring).
 """
 
 from __future__ import annotations
@@ -52,12 +53,12 @@ def decode_ms(path: Path) -> float:
     return 1000 * (time.perf_counter() - t0) / n
 
 
-def track_ms(name: str, frames: np.ndarray) -> float:
+def track_ms(name: str, frames: np.ndarray, grid: int = 20) -> float:
     T, H, W = frames.shape[:3]
     clip = Clip(chunk=Chunk(0, 0, T), frames=frames, depth=None, indices=np.arange(T), fps=30.0)
     tracker = TRACKERS.create(name, Config())
     t0 = time.perf_counter()
-    tracker.track(clip, geo.grid_points(W, H, 20))
+    tracker.track(clip, geo.grid_points(W, H, grid))
     return 1000 * (time.perf_counter() - t0) / T
 
 
@@ -75,8 +76,10 @@ def main() -> int:
             path = write_video(Path(tmp) / f"bench_{W}x{H}.mp4", frames, 30.0)
             dec = min(decode_ms(path) for _ in range(args.repeat))
             trk = min(track_ms(args.tracker, frames) for _ in range(args.repeat))
+            few = min(track_ms(args.tracker, frames, 5) for _ in range(args.repeat))
             print(f"{W}x{H}: decode {dec:6.2f} ms/frame, {args.tracker} {trk:6.2f} ms/frame "
-                  f"({trk / dec:.2f}x decoding), 400 points, {args.frames} frames, 1 thread")
+                  f"({trk / dec:.2f}x decoding), 400 points, {args.frames} frames, 1 thread; "
+                  f"with 25 points {few:6.2f} ms/frame (the per-frame part)")
     return 0
 
 

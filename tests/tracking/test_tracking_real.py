@@ -80,6 +80,11 @@ def test_fr1_rpy_against_mocap_ground_truth(shared_data):
     # Before (one homography): 0.83-0.99 (0.955), 0.55-1.00 (0.93), 0.674-0.741 (0.706), AJ
     # 0.49-0.63, OA 0.93-0.96. lk: 0.10-0.33, 0.00-0.02, 0.07-0.26.
     # Must hold 0.85 / 0.75 / 0.70; goal 0.95 / 0.90 / 0.80 (the ground truth's ceiling is ~0.83).
+    # Points pinned by their own texture score delta_avg 0.776 on these chunks (0.739 over the 17
+    # windows of the next test; carried ones 0.723 and 0.698): their error against the mocap is
+    # mostly a shift common to the frame (median 2.3 px 1-3 frames after the reference, 9.9 px
+    # 24-47 frames after it), which a mocap-to-colour time offset does not explain (+-10 ms made
+    # it worse). So 0.80 is above what this ground truth credits even the pinned points with.
     # Not met per chunk: [0, 48) and the fastest chunk [48, 96) end at 0.67 and 0.66 (on their
     # last frames with a tenth of the grid in view), [0, 48) has delta_avg 0.674.
     assert tracked >= 0.85 and at_end >= 0.75 and delta >= 0.70, rows

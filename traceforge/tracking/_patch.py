@@ -164,7 +164,7 @@ def align(ref: np.ndarray, ref_blur: np.ndarray, q: np.ndarray, A: np.ndarray, c
     the frame is within ``search`` of it, so its caller has no use for them."""
     n = len(q)
     H, W = cur.shape[:2]
-    Ainv = np.linalg.inv(_sane(A))
+    Ainv = inverse(A)
     # At full resolution LK reads only the tile it aligns, so the scored templates are the centres
     # of its own mosaic; a pyramid level needs tiles with more context (_LKMosaic), built apart for
     # the points it aligns.
@@ -250,17 +250,18 @@ class _LKMosaic:
         return out, st
 
 
-def _sane(A: np.ndarray) -> np.ndarray:
-    """Maps (N, 2, 2) with the folded, degenerate or non-finite ones replaced by the identity: a
-    layer's homography fitted to a few nearly collinear points can have a singular Jacobian, and one
-    such point must not stop the clip."""
-    det = np.linalg.det(A.astype(np.float64))
+def inverse(A: np.ndarray) -> np.ndarray:
+    """Inverses (N, 2, 2) of maps ``A`` (N, 2, 2), in closed form (for 400 maps 50 us against 232 us
+    for ``np.linalg.det`` and ``inv``, with equal results), with the folded, degenerate or
+    non-finite maps replaced by the identity: a layer's homography fitted to a few nearly collinear points can have
+    a singular Jacobian, and one such point must not stop the clip."""
+    a = A.astype(np.float64)
+    det = a[:, 0, 0] * a[:, 1, 1] - a[:, 0, 1] * a[:, 1, 0]
     bad = ~np.isfinite(det) | (det < 0.05) | (det > 20.0)
-    if not bad.any():
-        return A
-    A = A.copy()
-    A[bad] = np.eye(2, dtype=A.dtype)
-    return A
+    if bad.any():
+        a[bad], det[bad] = np.eye(2), 1.0
+    inv = np.stack([np.stack([a[:, 1, 1], -a[:, 0, 1]], -1), np.stack([-a[:, 1, 0], a[:, 0, 0]], -1)], 1)
+    return (inv / det[:, None, None]).astype(A.dtype)
 
 
 def score(ref_blur: np.ndarray, q: np.ndarray, Ainv: np.ndarray, cur: np.ndarray, cur_blur: np.ndarray,
@@ -304,7 +305,7 @@ def side_score(ref: np.ndarray, q: np.ndarray, A: np.ndarray, cur: np.ndarray, p
     that need it (for every textured point it was a twentieth of the tracker's time)."""
     if not len(q):
         return np.zeros(0, np.float32)
-    a = mosaic(ref, q, half, np.linalg.inv(_sane(A)), cols=1)[:, :, 0]  # (N, S, S): one tile a row
+    a = mosaic(ref, q, half, inverse(A), cols=1)[:, :, 0]  # (N, S, S): one tile a row
     b = mosaic(cur, pos, half, cols=1)[:, :, 0]
     c = a.shape[1] // 2
     best = np.full(len(a), -1.0, np.float32)
@@ -333,7 +334,7 @@ def search(ref_blur: np.ndarray, q: np.ndarray, A: np.ndarray, cur_blur: np.ndar
         return pos, best, margin
     k = max(1, half // step)
     g = _grid(k) * step
-    Ainv = np.linalg.inv(_sane(A)).astype(np.float32)
+    Ainv = inverse(A).astype(np.float32)
     off = np.einsum("nij,abj->nabi", Ainv, g)  # (N, S, S, 2) template offsets in the reference
     t_maps = q[:, None, None, :].astype(np.float32) + off
     m = -(-radius // step) + k
