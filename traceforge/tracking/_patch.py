@@ -151,6 +151,17 @@ class Match:
     sd_rise: np.ndarray  # (N,) grey-level spread minus the reference's
 
 
+@dataclass
+class Group:
+    """Points of one reference frame to align: its grey image and blurred copy, the points ``q``
+    (N, 2) in it, their maps ``A`` (N, 2, 2) and predicted positions ``pred`` (N, 2) in the frame."""
+    ref: np.ndarray
+    ref_blur: np.ndarray
+    q: np.ndarray
+    A: np.ndarray
+    pred: np.ndarray
+
+
 def align(ref: np.ndarray, ref_blur: np.ndarray, q: np.ndarray, A: np.ndarray, cur: np.ndarray,
           cur_blur: np.ndarray, pred: np.ndarray, half: int, search: int, levels: int = 1,
           min_texture: float = 0.0, blur_below: float = 1.0) -> Match:
@@ -162,49 +173,65 @@ def align(ref: np.ndarray, ref_blur: np.ndarray, q: np.ndarray, A: np.ndarray, c
     ``pred``): LK has nothing to lock onto there. ``blur_below``: see :func:`score`. The scores of a
     point whose solution lies more than ``search`` + 1 px outside the frame are junk: no place in
     the frame is within ``search`` of it, so its caller has no use for them."""
-    n = len(q)
+    return align_groups([Group(ref, ref_blur, q, A, pred)], cur, cur_blur, half, search, levels, min_texture,
+                        blur_below)[0]
+
+
+def align_groups(groups: list[Group], cur: np.ndarray, cur_blur: np.ndarray, half: int, search: int,
+                 levels: int = 1, min_texture: float = 0.0, blur_below: float = 1.0) -> list[Match]:
+    """:func:`align` of the points of several reference frames (query grids) at once, one match per
+    group: their LK tiles share the LK calls (each call sets up its images at the frame's size, and
+    many query grids made it one call per grid), with the same result as aligning each group alone
+    (each tile holds its own context)."""
     H, W = cur.shape[:2]
-    Ainv = inverse(A)
+    Ainv = [inverse(g.A) for g in groups]
     # At full resolution LK reads only the tile it aligns, so the scored templates are the centres
     # of its own mosaic; a pyramid level needs tiles with more context (_LKMosaic), built apart for
     # the points it aligns.
-    lk = None
     if levels == 0:
-        lk = _LKMosaic(ref, q, Ainv, (H, W), half, 0)
-        t_c, cols = lk.centres(half), lk.cols
+        lk = _LKMosaic([(g.ref, g.q, a) for g, a in zip(groups, Ainv)], (H, W), half, 0)
+        t_c = [lk.centres(half, i) for i in range(len(groups))]
     else:
-        t_c = mosaic(ref, q, half, Ainv)
-        cols = t_c.shape[2]
-    texture = _texture(t_c, half)[:n]
-    run = np.flatnonzero(texture >= min_texture)
-    ok = np.zeros(n, bool)
-    pos = np.asarray(pred, np.float32).copy()
-    if len(run):
-        tiles = run
-        if lk is None:
-            lk, tiles = _LKMosaic(ref, q[run], Ainv[run], (H, W), half, levels), np.arange(len(run))
-        out, st = lk.align(tiles, cur, pos[run])
-        ok[run] = st & np.all(np.isfinite(out), 1) & (np.abs(out - pos[run]).max(axis=1) <= search)
-        pos[run] = np.where(ok[run, None], out, pos[run])
-    # A point more than ``search`` + 1 px outside the frame is scored at a stand-in place inside it:
-    # OpenCV samples outside the image about five times slower, and such scores are junk (below).
-    far = np.any((pos < -(search + 1)) | (pos > np.array([W, H]) + search), axis=1)
-    at = np.where(far[:, None], np.clip(pos, half + 2, np.array([W, H]) - half - 3), pos) if far.any() else pos
-    m = score(ref_blur, q, Ainv, cur, cur_blur, at, half, t_c, cols, texture, blur_below, min_texture)
-    m.pos, m.ok = pos, ok
-    return m
+        t_c = [mosaic(g.ref, g.q, half, a) for g, a in zip(groups, Ainv)]
+    texture = [_texture(t, half)[:len(g.q)] for t, g in zip(t_c, groups)]
+    run = [np.flatnonzero(x >= min_texture) for x in texture]
+    if levels:
+        lk = _LKMosaic([(g.ref, g.q[i], a[i]) for g, a, i in zip(groups, Ainv, run)], (H, W), half, levels)
+        slots = [lk.first[j] + np.arange(len(i)) for j, i in enumerate(run)]
+    else:
+        slots = [lk.first[j] + i for j, i in enumerate(run)]
+    pos = [np.asarray(g.pred, np.float32).copy() for g in groups]
+    out, st = lk.align(np.concatenate(slots), cur, np.concatenate([p[i] for p, i in zip(pos, run)]))
+    out_at = np.cumsum([0] + [len(i) for i in run])
+    matches = []
+    for j, (g, i) in enumerate(zip(groups, run)):
+        o, s_ = out[out_at[j]:out_at[j + 1]], st[out_at[j]:out_at[j + 1]]
+        ok = np.zeros(len(g.q), bool)
+        p = pos[j]
+        ok[i] = s_ & np.all(np.isfinite(o), 1) & (np.abs(o - p[i]).max(axis=1) <= search)
+        p[i] = np.where(ok[i, None], o, p[i])
+        # A point more than ``search`` + 1 px outside the frame is scored at a stand-in place inside
+        # it: OpenCV samples outside the image about five times slower, and such scores are junk.
+        far = np.any((p < -(search + 1)) | (p > np.array([W, H]) + search), axis=1)
+        at = np.where(far[:, None], np.clip(p, half + 2, np.array([W, H]) - half - 3), p) if far.any() else p
+        m = score(g.ref_blur, g.q, Ainv[j], cur, cur_blur, at, half, t_c[j], t_c[j].shape[2], texture[j],
+                  blur_below, min_texture)
+        m.pos, m.ok = p, ok
+        matches.append(m)
+    return matches
 
 
 class _LKMosaic:
-    """Reference patches at ``q`` (N, 2), warped by ``Ainv`` (current -> reference offsets), as tiles
-    of images the size of the frame (OpenCV's LK wants two images of one size), aligned by
-    pyramidal LK in the current frame. Each tile holds all the context that every pyramid level's
-    window, derivatives and smoothing read, so no point's solution depends on which points share
-    a mosaic or where its tile lies; points that do not fit one frame-sized image go to the next
-    (padding the current frame would change how LK treats its edges). The pitch is a multiple of
-    two per level, so a tile centre lies at the same sub-pixel place at every level."""
+    """Reference patches of one or more groups ``(ref, q (N, 2), Ainv (N, 2, 2))`` (each map current
+    -> reference offsets), as tiles of images the size of the frame (OpenCV's LK wants two images of
+    one size), aligned by pyramidal LK in the current frame; each group's tiles start on a row of
+    their own (``first``: its first tile). Each tile holds all the context that every pyramid
+    level's window, derivatives and smoothing read, so no point's solution depends on which points
+    share a mosaic or where its tile lies; points that do not fit one frame-sized image go to the
+    next (padding the current frame would change how LK treats its edges). The pitch is a multiple
+    of two per level, so a tile centre lies at the same sub-pixel place at every level."""
 
-    def __init__(self, ref: np.ndarray, q: np.ndarray, Ainv: np.ndarray, size: tuple[int, int], half: int,
+    def __init__(self, groups: list[tuple[np.ndarray, np.ndarray, np.ndarray]], size: tuple[int, int], half: int,
                  levels: int):
         H, W = size
         k = 2 ** levels
@@ -220,12 +247,21 @@ class _LKMosaic:
         self.cols = max(1, W // self.p)
         self.per = self.cols * max(1, H // self.p)  # tiles per frame-sized image
         self.size = size
-        mx, my = _maps(q, r, Ainv, self.cols, extra=k - 1)
-        self.tiles = cv2.remap(ref, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        parts, self.first, self._rows = [], [], []
+        for ref, q, Ainv in groups:
+            self.first.append(sum(len(x) for x in parts) // self.p * self.cols)
+            rows = -(-len(q) // self.cols)
+            self._rows.append(rows)
+            if len(q):
+                mx, my = _maps(q, r, Ainv, self.cols, extra=k - 1)
+                parts.append(cv2.remap(ref, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE))
+        self.tiles = np.concatenate(parts) if parts else np.zeros((0, self.cols * self.p), np.uint8)
 
-    def centres(self, h: int) -> np.ndarray:
-        """The centre (2h+1)^2 windows of the tiles as a (rows, 2h+1, cols, 2h+1) float32 stack."""
-        return _centre(self.tiles.reshape(-1, self.p, self.cols, self.p), h, self.r).astype(np.float32)
+    def centres(self, h: int, group: int = 0) -> np.ndarray:
+        """The centre (2h+1)^2 windows of a group's tiles as a (rows, 2h+1, cols, 2h+1) float32 stack."""
+        a = self.first[group] // self.cols * self.p
+        t = self.tiles[a:a + self._rows[group] * self.p]
+        return _centre(t.reshape(-1, self.p, self.cols, self.p), h, self.r).astype(np.float32)
 
     def align(self, idx: np.ndarray, cur: np.ndarray, pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Tiles ``idx`` aligned in ``cur`` from ``pred`` (len(idx), 2) -> (positions, converged)."""
@@ -253,8 +289,8 @@ class _LKMosaic:
 def inverse(A: np.ndarray) -> np.ndarray:
     """Inverses (N, 2, 2) of maps ``A`` (N, 2, 2), in closed form (for 400 maps 50 us against 232 us
     for ``np.linalg.det`` and ``inv``, with equal results), with the folded, degenerate or
-    non-finite maps replaced by the identity: a layer's homography fitted to a few nearly collinear points can have
-    a singular Jacobian, and one such point must not stop the clip."""
+    non-finite maps replaced by the identity: a layer's homography fitted to a few nearly collinear
+    points can have a singular Jacobian, and one such point must not stop the clip."""
     a = A.astype(np.float64)
     det = a[:, 0, 0] * a[:, 1, 1] - a[:, 0, 1] * a[:, 1, 0]
     bad = ~np.isfinite(det) | (det < 0.05) | (det > 20.0)

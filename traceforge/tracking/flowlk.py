@@ -333,17 +333,16 @@ class FlowLKTracker:
 
     def _align(self, fs, t, idx, qt, q, A, pred, search, levels) -> _patch.Match:
         """Align points ``idx`` at ``pred`` in frame t, grouped by reference frame (shared images)."""
-        parts = []
-        order = np.empty(0, np.int64)
+        c = self.cfg
         ok = np.all(np.isfinite(pred), 1)
         safe = np.where(ok[:, None], pred, q[idx])  # a point with no prediction is scored but never pinned
-        for r in np.unique(qt[idx]):
-            sel = np.flatnonzero(qt[idx] == r)
-            parts.append(_patch.align(fs.grey(r), fs.blurred(r), q[idx[sel]], A[sel], fs.grey(t), fs.blurred(t),
-                                      safe[sel], self.cfg.half_window, search, levels,
-                                      min_texture=self.cfg.min_texture, blur_below=self.cfg.ncc_occluded))
-            order = np.concatenate([order, sel])
-        m = _patch.Match(*(np.concatenate([getattr(p, f) for p in parts])[np.argsort(order)]
+        sels = [np.flatnonzero(qt[idx] == r) for r in np.unique(qt[idx])]
+        groups = [_patch.Group(fs.grey(qt[idx[s[0]]]), fs.blurred(qt[idx[s[0]]]), q[idx[s]], A[s], safe[s])
+                  for s in sels]
+        parts = _patch.align_groups(groups, fs.grey(t), fs.blurred(t), c.half_window, search, levels,
+                                    min_texture=c.min_texture, blur_below=c.ncc_occluded)
+        order = np.argsort(np.concatenate(sels)) if sels else np.zeros(0, np.int64)
+        m = _patch.Match(*(np.concatenate([getattr(p, f) for p in parts])[order]
                            for f in _patch.Match.__dataclass_fields__))
         m.ok &= ok
         return m
