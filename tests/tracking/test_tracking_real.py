@@ -72,11 +72,12 @@ def test_fr1_rpy_against_mocap_ground_truth(shared_data):
     at_end = sum(r["end_tracked"] for r in rows) / sum(r["end_pairs"] for r in rows)
     delta = float(np.mean([r["delta_avg"] for r in rows]))
     # Measured: tracked 0.87-0.98 per chunk (0.954 over all), at end 0.66-1.00 (0.917), delta_avg
-    # 0.674-0.741 (0.712 mean), AJ 0.52-0.63, OA 0.91-0.96. The alignment's tiles hold their own
+    # 0.686-0.741 (0.718 mean), AJ 0.52-0.63, OA 0.91-0.96; 0.712 before a lost grid was carried by
+    # the flow alone (FlowLKTracker._carry_lost). The alignment's tiles hold their own
     # context (no point's track depends on which points share a mosaic) and a grid whose static
     # layer pins nothing is re-anchored by features. Before both (commit 47cad1e): 0.967, 0.936,
     # 0.720, a figure that hung on the tile layout: three random query orders gave 0.689-0.701,
-    # and over the 17 windows of the next test it was 0.631 against 0.681 now.
+    # and over the 17 windows of the next test it was 0.631 against 0.686 now.
     # Before (one homography): 0.83-0.99 (0.955), 0.55-1.00 (0.93), 0.674-0.741 (0.706), AJ
     # 0.49-0.63, OA 0.93-0.96. lk: 0.10-0.33, 0.00-0.02, 0.07-0.26.
     # Must hold 0.85 / 0.75 / 0.70; goal 0.95 / 0.90 / 0.80 (the ground truth's ceiling is ~0.83).
@@ -86,7 +87,7 @@ def test_fr1_rpy_against_mocap_ground_truth(shared_data):
     # 24-47 frames after it), which a mocap-to-colour time offset does not explain (+-10 ms made
     # it worse). So 0.80 is above what this ground truth credits even the pinned points with.
     # Not met per chunk: [0, 48) and the fastest chunk [48, 96) end at 0.67 and 0.66 (on their
-    # last frames with a tenth of the grid in view), [0, 48) has delta_avg 0.674.
+    # last frames with a tenth of the grid in view), [0, 48) has delta_avg 0.686.
     assert tracked >= 0.85 and at_end >= 0.75 and delta >= 0.70, rows
     assert all(r["tracked"] >= 0.85 and r["delta_avg"] >= 0.67 and r["oa"] >= 0.87 for r in rows), rows
     lk = score_fr1_rpy(folder, "lk")
@@ -103,7 +104,8 @@ def test_fr1_rpy_wherever_the_grid_starts(shared_data):
     assert len(rows) == 17
     mean = {k: float(np.mean([r[k] for r in rows])) for k in ("tracked", "at_end", "delta_avg", "aj", "oa")}
     log.info("fr1_rpy over %d windows: %s, lowest delta_avg %.3f", len(rows), mean, min(r["delta_avg"] for r in rows))
-    # Measured: tracked 0.92, at end 0.84, delta_avg 0.681 (lowest 0.46), AJ 0.50, OA 0.91. Without
+    # Measured: tracked 0.92, at end 0.84, delta_avg 0.686 (lowest 0.47), AJ 0.50, OA 0.91 (0.681
+    # before a lost grid was carried by the flow alone, FlowLKTracker._carry_lost). Without
     # the re-anchoring 0.87, 0.63, 0.642 (lowest 0.26: the grid never came back), AJ 0.47, OA 0.89;
     # before the alignment's tiles held their own context (commit 47cad1e) 0.86, 0.57, 0.631
     # (lowest 0.21), AJ 0.47, OA 0.88. Windows through the fastest turns stay near 0.5 and 0.6:
@@ -111,6 +113,35 @@ def test_fr1_rpy_wherever_the_grid_starts(shared_data):
     # frame), and points the grid pinned sit 8-10 px from it.
     assert mean["tracked"] >= 0.90 and mean["at_end"] >= 0.78 and mean["delta_avg"] >= 0.67, rows
     assert min(r["delta_avg"] for r in rows) >= 0.40, rows
+
+
+def test_a_grid_lost_to_a_cut_comes_back_with_its_scene(shared_data):
+    """A cut to another scene and back: fr1_rpy's frames 0-15, 12 frames of 7-Scenes' redkitchen,
+    then frames 0-15 again. While the other scene shows, the grid is lost (nothing of it pins, its
+    reference frame's features are not found) and is carried by the flow alone: no false re-finds
+    in a scene it is not in (before, up to 7 points a frame pinned there). When its scene returns
+    it is re-anchored within a few frames, where it was the first time. Measured: at most 1 point
+    pinned a frame in the other scene; from the third frame after the return, 329 of 355 points
+    visible again, median 2.6 px from the first pass, 0.2 px two frames later."""
+    def frames(name: str, n: int) -> np.ndarray:
+        src = open_source(shared_data / "real" / name)
+        out = np.stack([f.rgb for _, f in zip(range(n), src.frames())])
+        src.close()
+        return out
+
+    scene, other = frames("tum_fr1_rpy", 16), frames("redkitchen_tum", 12)
+    fr = np.concatenate([scene, other, scene])
+    T, H, W = fr.shape[:3]
+    q = geo.grid_points(W, H, 20)
+    tr = TRACKERS.create("flowlk", Config()).track(
+        Clip(chunk=Chunk(0, 0, T), frames=fr, depth=None, indices=np.arange(T), fps=30.0), q)
+    pinned = (tr.vis & (tr.conf >= 0.5)).sum(1)
+    assert pinned[16:28].max() <= 2, pinned[16:28]
+    back = 28 + 3  # the same frame as frame 3
+    first, again = tr.vis[3], tr.vis[back]
+    assert again[first].mean() >= 0.85, (first.sum(), (first & again).sum())
+    d = np.linalg.norm(tr.uv[back] - tr.uv[3], axis=1)[first & again]
+    assert np.median(d) <= 4.0 and np.median(np.linalg.norm(tr.uv[back + 3] - tr.uv[6], axis=1)[tr.vis[back + 3] & tr.vis[6]]) <= 1.0
 
 
 @pytest.mark.parametrize("name", ["03_blocks.mp4", "pstudio.mp4"])

@@ -28,7 +28,9 @@ Per frame t and point (all steps batched over the points; the README's tracker s
    (after a long occlusion the prediction can be far off). A point that is not visible comes back as
    soon as it matches its reference (or, texture-poor, as soon as its patch looks like itself again),
    or when its centre window alone, or one half of its window, matches while its neighbours on the
-   layer hold (an edge nearby still covers part of its window).
+   layer hold (an edge nearby still covers part of its window). A grid whose static layer has had
+   no map for :data:`LOST_AFTER` frames (nothing pinned, its reference frame's features not found:
+   its scene left the view) is carried by the flow alone until it is re-anchored.
 6. **Mesh.** Each point's affine map is refitted to its nearest pinned neighbours on its layer
    (reference -> frame t), so templates follow rotation and foreshortening without the drift of
    chained Jacobians.
@@ -55,6 +57,10 @@ from ._state import State, layer_labels
 log = logging.getLogger(__name__)
 MAX_SEARCH = 256  # hidden points searched for per frame, at most
 BACK_NEIGHBOURS = 0.35  # pinned fraction of its layer neighbours a point re-found by its centre needs
+# A grid whose static layer has had no map this many frames in a row (nothing of it pinned, its
+# reference frame's features not found: its scene has left the view, or is lost in blur) is
+# carried by the flow and not searched for until a map comes back (FlowLKTracker._carry_lost).
+LOST_AFTER = 5
 
 
 def split_queries(queries: np.ndarray, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
@@ -157,7 +163,12 @@ class FlowLKTracker:
             lay.fit(t, q, st.P[t], on)
             if 0 not in lay.now and c.anchor_inliers > 0 and t >= st.anchor_next.get(int(r), 0):
                 self._anchor(fs, int(r), t, lay, st)
+            st.unfitted[int(r)] = 0 if 0 in lay.now else st.unfitted.get(int(r), 0) + 1
         rest = np.flatnonzero(~pin1)
+        lost = np.isin(qt[act[rest]], [r for r, n in st.unfitted.items() if n >= LOST_AFTER])
+        if lost.any():
+            self._carry_lost(st, t, act[rest[lost]], m1, rest[lost], f_pred[rest[lost]], A_f[rest[lost]])
+            rest = rest[~lost]
         if not len(rest):
             return
         k = act[rest]
@@ -199,8 +210,7 @@ class FlowLKTracker:
             pin2[w3], pos[w3], A_new[w3] = True, m3.pos[pin3], A3[pin3]
             m = _patch.merge(m, w3, m3, pin3)
         textured = m.texture >= c.min_texture
-        evidence = np.where(textured, (m.score < c.ncc_occluded) & (m.score_blur < c.ncc_occluded),
-                            (m.mean_change > c.flat_mean_change) | (m.sd_rise > c.flat_sd_rise))
+        evidence = self._evidence(m)
         # A hidden textured point whose centre window, or one half of its window, matches though its
         # whole window does not (a nearby edge covers part of it) is back, carried, where its layer was
         # fitted in this frame and enough of its neighbours on the layer are pinned. Without that last
@@ -224,6 +234,27 @@ class FlowLKTracker:
         st.vis[t, k] = seen
         st.last_seen[k[seen]] = t
         st.conf[t, k] = np.where(pin2, np.clip(m2.score, 0, 1), c.carried_conf) * seen
+
+    def _carry_lost(self, st: State, t: int, k: np.ndarray, m1: _patch.Match, rows: np.ndarray, fp: np.ndarray,
+                    A_f: np.ndarray) -> None:
+        """Points ``k`` of grids that are lost (:data:`LOST_AFTER`), which did not pin at their flow
+        prediction: carried by the flow, judged by the flow's match ``m1`` (its rows ``rows``) as a
+        point in view is, and neither placed by their layer (it has no map) nor searched for. The
+        layer's extrapolated map and the wide search were most of the time of a grid that left the
+        view, and bought nothing: on fr1_rpy's first 48 frames (the grid out of view from frame 27)
+        24 -> 16 ms a frame, with 11 query grids of that chunk 5.8 -> 4.8 s; over fr1_rpy's 17
+        windows tracked 0.920 -> 0.921, at end 0.839, delta_avg 0.681 -> 0.686. After 3 frames
+        instead of 5: 15.5 ms, but at end 0.832; after 8: delta_avg 0.684. Hiding their
+        texture-poor points as well (no map, so no evidence where they are) raised AJ 0.50 -> 0.52
+        but cut at end to 0.67: blur and flatness alone are not evidence."""
+        c = self.cfg
+        m = _patch.Match(*(getattr(m1, f)[rows] for f in _patch.Match.__dataclass_fields__))
+        pos = np.where(np.all(np.isfinite(fp), 1)[:, None], fp, st.P[t - 1, k])
+        seen = self._inside(pos) & st.vis[t - 1, k] & ~self._evidence(m)
+        st.P[t, k], st.A[k] = pos, A_f
+        st.vis[t, k] = seen
+        st.last_seen[k[seen]] = t
+        st.conf[t, k] = c.carried_conf * seen
 
     def _anchor(self, fs: FrameStore, r: int, t: int, lay: _layers.Layers, st: State) -> None:
         """Give grid r's static layer, which pinned too few points to be fitted in frame t (fast
@@ -326,6 +357,14 @@ class FlowLKTracker:
             res = np.linalg.norm(np.einsum("nij,nkj->nki", m, x0) + b[:, None] - x1, axis=-1)
             w = w / (1.0 + (res / c.model_outlier_px) ** 2)
         st.A[rows] = m.astype(np.float32)
+
+    def _evidence(self, m: _patch.Match) -> np.ndarray:
+        """(N,) evidence that a point is not in view: a textured point matches its reference at
+        neither scale, a texture-poor one's patch changed to something else (a new mean or new
+        texture). Blur and flatness alone are not evidence."""
+        c = self.cfg
+        return np.where(m.texture >= c.min_texture, (m.score < c.ncc_occluded) & (m.score_blur < c.ncc_occluded),
+                        (m.mean_change > c.flat_mean_change) | (m.sd_rise > c.flat_sd_rise))
 
     def _pinned(self, m: _patch.Match) -> np.ndarray:
         c = self.cfg
