@@ -183,6 +183,8 @@ def align_groups(groups: list[Group], cur: np.ndarray, cur_blur: np.ndarray, hal
     group: their LK tiles share the LK calls (each call sets up its images at the frame's size, and
     many query grids made it one call per grid), with the same result as aligning each group alone
     (each tile holds its own context)."""
+    if not groups:
+        return []
     H, W = cur.shape[:2]
     Ainv = [inverse(g.A) for g in groups]
     # At full resolution LK reads only the tile it aligns, so the scored templates are the centres

@@ -153,7 +153,11 @@ class FlowLKTracker:
         A_f = st.A[act].copy()
         if known.any():
             A_f[known] = self._flow_jacobian(fs, t, prev[known]) @ A_f[known]
-        m1 = self._align(fs, t, act, qt, q, A_f, f_pred, c.search_px, 0)
+        # A hidden point of a lost grid is not aligned at its flow prediction (a guess in a view
+        # its scene has left): its match says it is not in view. Its grid is still fitted and
+        # re-anchored below, and once re-anchored the point is placed and searched for at once.
+        gone = np.isin(qt[act], [r for r, n in st.unfitted.items() if n >= LOST_AFTER]) & ~st.vis[t - 1, act]
+        m1 = self._align(fs, t, act, qt, q, A_f, f_pred, c.search_px, 0, skip=gone)
         pin1 = self._pinned(m1) & known
         st.P[t, act[pin1]], st.A[act[pin1]] = m1.pos[pin1], A_f[pin1]
         st.vis[t, act[pin1]], st.conf[t, act[pin1]] = True, np.clip(m1.score[pin1], 0, 1)
@@ -246,7 +250,9 @@ class FlowLKTracker:
         windows tracked 0.920 -> 0.921, at end 0.839, delta_avg 0.681 -> 0.686. After 3 frames
         instead of 5: 15.5 ms, but at end 0.832; after 8: delta_avg 0.684. Hiding their
         texture-poor points as well (no map, so no evidence where they are) raised AJ 0.50 -> 0.52
-        but cut at end to 0.67: blur and flatness alone are not evidence."""
+        but cut at end to 0.67: blur and flatness alone are not evidence. Not aligning their hidden
+        points at all (``_step``) took that clip 16 -> 13 ms a frame, the windows' at end 0.839 ->
+        0.835 (tracked 0.920, delta_avg 0.686 kept)."""
         c = self.cfg
         m = _patch.Match(*(getattr(m1, f)[rows] for f in _patch.Match.__dataclass_fields__))
         pos = np.where(np.all(np.isfinite(fp), 1)[:, None], fp, st.P[t - 1, k])
@@ -370,8 +376,17 @@ class FlowLKTracker:
         c = self.cfg
         return m.ok & (m.texture >= c.min_texture) & (m.score >= c.ncc_pin) & self._inside(m.pos)
 
-    def _align(self, fs, t, idx, qt, q, A, pred, search, levels) -> _patch.Match:
-        """Align points ``idx`` at ``pred`` in frame t, grouped by reference frame (shared images)."""
+    def _align(self, fs, t, idx, qt, q, A, pred, search, levels, skip=None) -> _patch.Match:
+        """Align points ``idx`` at ``pred`` in frame t, grouped by reference frame (shared images);
+        points ``skip`` ((len(idx),) bool) are not aligned: their match is one of a point out of
+        view (no texture, not pinned, its patch changed)."""
+        if skip is not None and skip.any():
+            run = np.flatnonzero(~skip)
+            part = self._align(fs, t, idx[run], qt, q, A[run], pred[run], search, levels)
+            n = len(idx)
+            m = _patch.Match(np.asarray(pred, np.float32).copy(), np.zeros(n, bool), *(np.full(n, np.nan, np.float32),) * 3,
+                             np.zeros(n, np.float32), np.full(n, np.inf, np.float32), np.zeros(n, np.float32))
+            return _patch.merge(m, run, part, np.arange(len(run)))
         c = self.cfg
         ok = np.all(np.isfinite(pred), 1)
         safe = np.where(ok[:, None], pred, q[idx])  # a point with no prediction is scored but never pinned
@@ -381,6 +396,8 @@ class FlowLKTracker:
         parts = _patch.align_groups(groups, fs.grey(t), fs.blurred(t), c.half_window, search, levels,
                                     min_texture=c.min_texture, blur_below=c.ncc_occluded)
         order = np.argsort(np.concatenate(sels)) if sels else np.zeros(0, np.int64)
+        if not parts:  # nothing to align (every point of the frame's grids is gone)
+            return _patch.Match(np.zeros((0, 2), np.float32), np.zeros(0, bool), *(np.zeros(0, np.float32),) * 6)
         m = _patch.Match(*(np.concatenate([getattr(p, f) for p in parts])[order]
                            for f in _patch.Match.__dataclass_fields__))
         m.ok &= ok
