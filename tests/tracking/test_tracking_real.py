@@ -121,8 +121,9 @@ def test_a_grid_lost_to_a_cut_comes_back_with_its_scene(shared_data):
     reference frame's features are not found) and is carried by the flow alone: no false re-finds
     in a scene it is not in (before, up to 7 points a frame pinned there). When its scene returns
     it is re-anchored within a few frames, where it was the first time. Measured: at most 1 point
-    pinned a frame in the other scene; from the third frame after the return, 329 of 355 points
-    visible again, median 2.6 px from the first pass, 0.2 px two frames later."""
+    pinned a frame in the other scene; on the third frame after the return, 329 points visible
+    again (332 on that frame the first time), median 2.6 px from the first pass, 0.2 px three
+    frames later."""
     def frames(name: str, n: int) -> np.ndarray:
         src = open_source(shared_data / "real" / name)
         out = np.stack([f.rgb for _, f in zip(range(n), src.frames())])
