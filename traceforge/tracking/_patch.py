@@ -151,6 +151,21 @@ class Match:
     sd_rise: np.ndarray  # (N,) grey-level spread minus the reference's
 
 
+def out_of_view(pos: np.ndarray) -> Match:
+    """The match of points at ``pos`` (N, 2) that were not aligned because they are taken to be out
+    of view: not converged, no texture, scores NaN, their patch changed (``mean_change`` inf)."""
+    n = len(pos)
+    nan = np.full(n, np.nan, np.float32)
+    return Match(pos=np.asarray(pos, np.float32).reshape(n, 2).copy(), ok=np.zeros(n, bool), score=nan,
+                 score_blur=nan.copy(), score_centre=nan.copy(), texture=np.zeros(n, np.float32),
+                 mean_change=np.full(n, np.inf, np.float32), sd_rise=np.zeros(n, np.float32))
+
+
+def take(m: Match, rows: np.ndarray) -> Match:
+    """The rows ``rows`` of match ``m``."""
+    return Match(**{f: getattr(m, f)[rows] for f in Match.__dataclass_fields__})
+
+
 @dataclass
 class Group:
     """Points of one reference frame to align: its grey image and blurred copy, the points ``q``
@@ -250,10 +265,11 @@ class _LKMosaic:
         self.per = self.cols * max(1, H // self.p)  # tiles per frame-sized image
         self.size = size
         parts, self.first, self._rows = [], [], []
+        row = 0
         for ref, q, Ainv in groups:
-            self.first.append(sum(len(x) for x in parts) // self.p * self.cols)
-            rows = -(-len(q) // self.cols)
-            self._rows.append(rows)
+            self.first.append(row * self.cols)
+            self._rows.append(-(-len(q) // self.cols))
+            row += self._rows[-1]
             if len(q):
                 mx, my = _maps(q, r, Ainv, self.cols, extra=k - 1)
                 parts.append(cv2.remap(ref, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE))

@@ -63,6 +63,11 @@ BACK_NEIGHBOURS = 0.35  # pinned fraction of its layer neighbours a point re-fou
 LOST_AFTER = 5
 
 
+def _lost(st: State) -> list[int]:
+    """The grids (query frames) that are lost: no map of their static layer for LOST_AFTER frames."""
+    return [r for r, n in st.unfitted.items() if n >= LOST_AFTER]
+
+
 def split_queries(queries: np.ndarray, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
     """(N, 2) at frame 0 or (N, 3) ``(t, u, v)`` -> (query frames (N,) int, pixels (N, 2))."""
     q = np.asarray(queries, dtype=np.float64)
@@ -156,7 +161,7 @@ class FlowLKTracker:
         # A hidden point of a lost grid is not aligned at its flow prediction (a guess in a view
         # its scene has left): its match says it is not in view. Its grid is still fitted and
         # re-anchored below, and once re-anchored the point is placed and searched for at once.
-        gone = np.isin(qt[act], [r for r, n in st.unfitted.items() if n >= LOST_AFTER]) & ~st.vis[t - 1, act]
+        gone = np.isin(qt[act], _lost(st)) & ~st.vis[t - 1, act]
         m1 = self._align(fs, t, act, qt, q, A_f, f_pred, c.search_px, 0, skip=gone)
         pin1 = self._pinned(m1) & known
         st.P[t, act[pin1]], st.A[act[pin1]] = m1.pos[pin1], A_f[pin1]
@@ -169,7 +174,7 @@ class FlowLKTracker:
                 self._anchor(fs, int(r), t, lay, st)
             st.unfitted[int(r)] = 0 if 0 in lay.now else st.unfitted.get(int(r), 0) + 1
         rest = np.flatnonzero(~pin1)
-        lost = np.isin(qt[act[rest]], [r for r, n in st.unfitted.items() if n >= LOST_AFTER])
+        lost = np.isin(qt[act[rest]], _lost(st))
         if lost.any():
             self._carry_lost(st, t, act[rest[lost]], m1, rest[lost], f_pred[rest[lost]], A_f[rest[lost]])
             rest = rest[~lost]
@@ -254,7 +259,7 @@ class FlowLKTracker:
         points at all (``_step``) took that clip 16 -> 13 ms a frame, the windows' at end 0.839 ->
         0.835 (tracked 0.920, delta_avg 0.686 kept)."""
         c = self.cfg
-        m = _patch.Match(*(getattr(m1, f)[rows] for f in _patch.Match.__dataclass_fields__))
+        m = _patch.take(m1, rows)
         pos = np.where(np.all(np.isfinite(fp), 1)[:, None], fp, st.P[t - 1, k])
         seen = self._inside(pos) & st.vis[t - 1, k] & ~self._evidence(m)
         st.P[t, k], st.A[k] = pos, A_f
@@ -383,10 +388,7 @@ class FlowLKTracker:
         if skip is not None and skip.any():
             run = np.flatnonzero(~skip)
             part = self._align(fs, t, idx[run], qt, q, A[run], pred[run], search, levels)
-            n = len(idx)
-            m = _patch.Match(np.asarray(pred, np.float32).copy(), np.zeros(n, bool), *(np.full(n, np.nan, np.float32),) * 3,
-                             np.zeros(n, np.float32), np.full(n, np.inf, np.float32), np.zeros(n, np.float32))
-            return _patch.merge(m, run, part, np.arange(len(run)))
+            return _patch.merge(_patch.out_of_view(pred), run, part, np.arange(len(run)))
         c = self.cfg
         ok = np.all(np.isfinite(pred), 1)
         safe = np.where(ok[:, None], pred, q[idx])  # a point with no prediction is scored but never pinned
@@ -395,9 +397,9 @@ class FlowLKTracker:
                   for s in sels]
         parts = _patch.align_groups(groups, fs.grey(t), fs.blurred(t), c.half_window, search, levels,
                                     min_texture=c.min_texture, blur_below=c.ncc_occluded)
-        order = np.argsort(np.concatenate(sels)) if sels else np.zeros(0, np.int64)
         if not parts:  # nothing to align (every point of the frame's grids is gone)
-            return _patch.Match(np.zeros((0, 2), np.float32), np.zeros(0, bool), *(np.zeros(0, np.float32),) * 6)
+            return _patch.out_of_view(np.zeros((0, 2)))
+        order = np.argsort(np.concatenate(sels))
         m = _patch.Match(*(np.concatenate([getattr(p, f) for p in parts])[order]
                            for f in _patch.Match.__dataclass_fields__))
         m.ok &= ok
