@@ -71,9 +71,10 @@ def test_flowlk_on_the_hard_scene(hard):
 def test_moving_box_keeps_its_own_motion_behind_the_pole(hard):
     """The turning box, which the pole covers almost wholly around frame 24: its points keep the
     box's motion layer (an affine map) while hidden and are searched for when it shows again.
-    Measured 3.2 px median at chunk end over its 24 points (goal 1 px: its plain top face is
-    carried, and a few edge points lock onto the floor), visible at end 0.92; where the box's own
-    texture pins them (affine-warped reference), 0.39 px median.
+    Measured 2.9 px median at chunk end over its 24 points (goal 1 px: its plain top face is
+    carried, and a few edge points lock onto the floor; 3.2 px before plain points moved to the
+    layer whose map shows their patch, :mod:`._looks`), visible at end 0.92; where the box's own
+    texture pins them (affine-warped reference), 0.38 px median.
 
     Before the alignment's tiles held their own context (commit 47cad1e), LK's coarse level read
     the neighbouring tiles of its mosaic, and which points those were decided the figures: 6.8 px,
@@ -88,6 +89,26 @@ def test_moving_box_keeps_its_own_motion_behind_the_pole(hard):
     end = gt["vis"][-1] & box
     assert end.sum() >= 20 and np.median(err[-1, end]) <= 4.5
     assert tr.vis[-1, end].mean() >= 0.85
+
+
+def test_a_plain_box_face_moves_with_its_box_before_a_static_camera(scene):
+    """A static camera (a robot's, watching an object being moved): the box slides and turns 30
+    degrees, and its plain top face has no texture to pin. Its points move to the box's layer
+    because the box's map shows their patch and the static map does not (:mod:`._looks`); before
+    that they stayed where the box had been: 33 px median at chunk end (with the pole passing,
+    39 px). Measured 6.5 px (7.1 px with the pole); the static points stay within 1 px (0.998)."""
+    for occ in (None, (8, 40)):
+        seq = scene(width=W, height=H, n_frames=T, camera="static", object_motion=[(4, 40)], turn_deg=30.0,
+                    plain=True, occluder=occ, seed=7)
+        q = geo.grid_points(W, H, 20)
+        clip = Clip(chunk=Chunk(0, 0, T), frames=seq.rgb, depth=None, indices=np.arange(T), fps=seq.fps)
+        gt = seq.ground_truth_tracks(q)
+        tr = TRACKERS.create("flowlk", Config()).track(clip, q)
+        err = np.linalg.norm(np.nan_to_num(tr.uv, nan=1e6) - gt["uv"], axis=-1)
+        end = gt["vis"][-1] & gt["moving"]
+        assert end.sum() >= 15 and np.median(err[-1, end]) <= 8.0, occ
+        static = tr.vis & gt["vis"] & (gt["object"] == 0)[None]
+        assert (err[static] <= 1.0).mean() >= 0.99, occ  # 0.998 and 0.994
 
 
 def test_tracks_do_not_depend_on_the_query_order(hard):

@@ -350,6 +350,18 @@ def score(ref_blur: np.ndarray, q: np.ndarray, Ainv: np.ndarray, cur: np.ndarray
                  score_centre=centre, texture=texture, mean_change=np.abs(mc - mt)[:n], sd_rise=(sc - st_)[:n])
 
 
+def difference(ref: np.ndarray, q: np.ndarray, A: np.ndarray, cur: np.ndarray, pos: np.ndarray, half: int
+               ) -> np.ndarray:
+    """(N,) centre-weighted mean absolute grey difference between the reference patches at ``q``
+    warped by ``A`` (reference -> current offsets) and ``cur`` at ``pos``."""
+    if not len(q):
+        return np.zeros(0, np.float32)
+    cols = _square(len(q))
+    t = mosaic(ref, q, half, inverse(A), cols=cols)
+    c = mosaic(cur, pos, half, cols=cols)
+    return _wsum(np.abs(t - c), _weights(half))[:len(q)]
+
+
 def side_score(ref: np.ndarray, q: np.ndarray, A: np.ndarray, cur: np.ndarray, pos: np.ndarray, half: int
                ) -> np.ndarray:
     """(N,) the best zero-normalised cross-correlation of the reference patches at ``q`` warped by

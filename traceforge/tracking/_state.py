@@ -25,6 +25,7 @@ class State:
         self.anchor_fails: dict[int, int] = {}  # per grid: re-anchoring attempts failed in a row ...
         self.anchor_next: dict[int, int] = {}  # ... and the frame of its next attempt
         self.unfitted: dict[int, int] = {}  # per grid: frames in a row its static layer had no map
+        self.moving = np.zeros(N, bool)  # a static-layer point whose own patch showed it moves (:mod:`._looks`)
         self.last_seen = np.zeros(N, np.int64)  # each point's last visible frame (its query frame at first)
         self.cand = np.zeros((N, 0), np.int64)  # (N, M) each point's nearest in its own grid, nearest first
         self.cand_d = np.zeros((N, 0))  # (N, M) their distances in the reference frame, pixels

@@ -18,12 +18,15 @@ Per frame t and point (all steps batched over the points; the README's tracker s
    (:mod:`._layers`): the static scene under the camera's motion, and each object that moves on its
    own, each with a RANSAC map reference -> t (a homography for the static scene, an affine map for
    an object). A point keeps the layer it was last explained by (a texture-poor one follows the
-   layer its flow moves with).
+   layer its flow moves with, or the layer whose map shows its patch clearly better than its own
+   layer's map: :mod:`._looks`).
 5. **Re-find.** A point that did not pin at its flow prediction is placed by its own layer's
    map plus the residuals of its nearest pinned neighbours on that layer, interpolated with a
    robust weight (the grid is a mesh). That is drift-free, and right where the flow is not
    (texture-poor regions under fast rotation; near an occluder, which drags the flow along; an object
-   behind an occluder, whose layer goes on at constant velocity). It is aligned there with a wider
+   behind an occluder, whose layer goes on at constant velocity). Where the static layer's map is
+   exact (a camera at rest), a static point is placed by that map alone unless its own patch shows
+   that it moves with its neighbours (:mod:`._looks`). It is aligned there with a wider
    search, and a hidden textured point is also searched for exhaustively within ``refind_wide_px``
    (after a long occlusion the prediction can be far off). A point that is not visible comes back as
    soon as it matches its reference (or, texture-poor, as soon as its patch looks like itself again),
@@ -50,7 +53,7 @@ import numpy as np
 from ..config import Config
 from ..registry import TRACKERS
 from ..types import Clip, Tracks
-from . import _layers, _patch
+from . import _layers, _looks, _patch
 from ._frames import FrameStore, to_source, to_work, work_scale
 from ._state import State, layer_labels
 
@@ -186,6 +189,7 @@ class FlowLKTracker:
         for r in np.unique(qt[k]):
             on = np.flatnonzero(seen_before & (qt[k] == r))
             st.layers[r].follow_flow(k[on], q, f_pred[rest[on]], t)
+            _looks.follow_looks(fs, t, int(r), k[on], q, st, c.half_window)
         # Each point's layer homography plus interpolated residuals of the pinned points: drift-free.
         # Measured and dropped: a local affine model of the nearest pinned points as a second
         # hypothesis (verified by its match score) let false matches pin on fr1_rpy (delta_avg 0.64
@@ -203,6 +207,7 @@ class FlowLKTracker:
         use_flow = (~has_m | ((fitted < 2) & was)) & np.all(np.isfinite(fp), 1)
         pos = np.where(pin2[:, None], m2.pos, np.where(use_flow[:, None], fp, m_pred))
         A_new = np.where(use_flow[:, None, None], A_f[rest], A_m)
+        _looks.hold_still(fs, t, k, qt, q, st, labels, pos, ~pin2 & ~use_flow, A_m, c.pinned_conf, c.half_window)
         m = _patch.pick(m1, rest, m2, ~use_flow)
         # Only hidden points are searched for: one that was in view a frame ago and did not pin is
         # carried (searching for those too cost 60% of the time on fr1_rpy and made false re-finds).
