@@ -51,17 +51,20 @@ def test_flowlk_on_the_hard_scene(hard):
     assert np.percentile(err[pinned], 90) <= 1.0  # points held by their own texture: 0.5 px
     assert np.median(err[both & ~pinned]) > np.median(err[pinned])  # conf tells the two apart
     agree = (tr.vis == gt["vis"]).mean()
-    # Measured 0.952 (goal 0.95): 0.951 before the alignment's tiles held their own context
+    # Measured 0.956 (goal 0.95; 0.952 before a point re-found by its centre or half window needed
+    # no pinned neighbours where the static layer's map is exact): 0.951 before the alignment's tiles held their own context
     # (commit 47cad1e), re-found by one half of the window as well (0.949 without it), by the
     # centre window (0.944 without both), one homography 0.923. What is left is mostly points the
     # ground truth calls visible, at the right place, whose patch an edge still covers on more
     # than one side.
     assert agree >= 0.945
     found, n = reappeared(tr, gt)
-    # Measured 0.69 (0.69 before; 0.65 without the centre window, one homography 0.62; goal 0.90).
-    # Points on the plain walls (a fifth of the events) are carried 5-15 px off before the pole
-    # reaches them, and with no texture of their own nothing can re-find them: 7 % of their events
-    # are re-found, against 88 % of the textured static points' and 30 % of the box's.
+    # Measured 0.70 (0.69 before the exact static map waived the pinned neighbours; 0.65 without the
+    # centre window, one homography 0.62; goal 0.90). Points on the plain walls (61 of the 372
+    # events) are carried 5-15 px off before the pole reaches them, and with no texture of their own
+    # nothing can re-find them: 1 of their events is re-found, against 88 % of the textured static
+    # points' and 41 % of the box's. Even with every textured event re-found the figure would be
+    # 0.84: nothing in a frame shows where a point in the middle of a plain wall went.
     assert n > 100 and found / n >= 0.65
     lk = TRACKERS.create("lk", Config()).track(clip, q)
     assert tr.vis[gt["vis"]].mean() >= lk.vis[gt["vis"]].mean() + 0.4  # 0.96 against 0.41

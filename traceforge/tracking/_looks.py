@@ -70,27 +70,35 @@ def follow_looks(fs, t: int, r: int, idx: np.ndarray, q: np.ndarray, st: State, 
     lay.label[idx[move]] = labs[best[move]]
 
 
-def hold_still(fs, t: int, k: np.ndarray, qt: np.ndarray, q: np.ndarray, st: State, labels: np.ndarray,
-               pos: np.ndarray, free: np.ndarray, A: np.ndarray, pinned_conf: float, half: int) -> None:
-    """Place the static-layer points ``k`` (rows ``free``: placed by their layer's model at ``pos``
-    with maps ``A``) by the layer's map alone where that map is exact in frame t and the point's
-    own patch does not show that it moves with its neighbours. Updates ``pos`` in place and each
-    point's verdict ``st.moving``."""
-    pinned = st.vis[t] & (st.conf[t] >= pinned_conf)
-    for r in np.unique(qt[k]):
+def exact_grids(st: State, t: int, qt: np.ndarray, q: np.ndarray, labels: np.ndarray, pinned: np.ndarray
+                ) -> set[int]:
+    """The grids (query frames) whose static layer's map is exact in frame t: fitted, and its
+    ``pinned`` ((N,) bool) points' median residual under :data:`EXACT_PX` (at least 8 of them)."""
+    out = set()
+    for r in np.unique(qt[qt < t]):
         H = st.layers[int(r)].now.get(0)
         src = np.flatnonzero(pinned & (qt == r) & (labels == 0))
-        if H is None or len(src) < 8:
-            continue
-        if np.median(np.linalg.norm(st.P[t, src] - _layers.apply(H, q[src]), axis=1)) >= EXACT_PX:
-            continue
+        if H is not None and len(src) >= 8 and \
+                np.median(np.linalg.norm(st.P[t, src] - _layers.apply(H, q[src]), axis=1)) < EXACT_PX:
+            out.add(int(r))
+    return out
+
+
+def hold_still(fs, t: int, k: np.ndarray, qt: np.ndarray, q: np.ndarray, st: State, labels: np.ndarray,
+               pos: np.ndarray, free: np.ndarray, A: np.ndarray, exact: set[int], half: int) -> None:
+    """Place the static-layer points ``k`` (rows ``free``: placed by their layer's model at ``pos``
+    with maps ``A``) by the layer's map alone where that map is ``exact`` (:func:`exact_grids`)
+    and the point's own patch does not show that it moves with its neighbours. Updates ``pos`` in
+    place and each point's verdict ``st.moving``."""
+    for r in sorted(exact & set(np.unique(qt[k]).tolist())):
+        H = st.layers[r].now[0]
         rows = np.flatnonzero(free & (qt[k] == r) & (labels[k] == 0) & np.all(np.isfinite(pos), 1))
         base = _layers.apply(H, q[k[rows]])
         apart = np.linalg.norm(pos[rows] - base, axis=1) > APART_PX
         rows, base = rows[apart], base[apart]
         if not len(rows):
             continue
-        ref, cur = fs.blurred(int(r)), fs.blurred(t)
+        ref, cur = fs.blurred(r), fs.blurred(t)
         d_model = _patch.difference(ref, q[k[rows]], A[rows], cur, pos[rows], half)
         d_map = _patch.difference(ref, q[k[rows]], A[rows], cur, base, half)
         ids = k[rows]

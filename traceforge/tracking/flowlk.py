@@ -31,7 +31,8 @@ Per frame t and point (all steps batched over the points; the README's tracker s
    (after a long occlusion the prediction can be far off). A point that is not visible comes back as
    soon as it matches its reference (or, texture-poor, as soon as its patch looks like itself again),
    or when its centre window alone, or one half of its window, matches while its neighbours on the
-   layer hold (an edge nearby still covers part of its window). A grid whose static layer has had
+   layer hold or the static layer's map is exact (an edge nearby still covers part of its window).
+   A grid whose static layer has had
    no map for :data:`LOST_AFTER` frames (nothing pinned, its reference frame's features not found:
    its scene left the view) is carried by the flow alone until it is re-anchored.
 6. **Mesh.** Each point's affine map is refitted to its nearest pinned neighbours on its layer
@@ -207,7 +208,8 @@ class FlowLKTracker:
         use_flow = (~has_m | ((fitted < 2) & was)) & np.all(np.isfinite(fp), 1)
         pos = np.where(pin2[:, None], m2.pos, np.where(use_flow[:, None], fp, m_pred))
         A_new = np.where(use_flow[:, None, None], A_f[rest], A_m)
-        _looks.hold_still(fs, t, k, qt, q, st, labels, pos, ~pin2 & ~use_flow, A_m, c.pinned_conf, c.half_window)
+        exact = _looks.exact_grids(st, t, qt, q, labels, st.vis[t] & (st.conf[t] >= c.pinned_conf))
+        _looks.hold_still(fs, t, k, qt, q, st, labels, pos, ~pin2 & ~use_flow, A_m, exact, c.half_window)
         m = _patch.pick(m1, rest, m2, ~use_flow)
         # Only hidden points are searched for: one that was in view a frame ago and did not pin is
         # carried (searching for those too cost 60% of the time on fr1_rpy and made false re-finds).
@@ -238,7 +240,11 @@ class FlowLKTracker:
         back = ~pin2 & ~was & textured & (fitted > 0) & np.all(np.isfinite(m_pred), 1) & self._inside(m.pos)
         side = np.flatnonzero(back & (m.score_centre < c.ncc_centre_back))
         back[side] = self._side_score(fs, t, k[side], qt, q, A_new[side], m.pos[side]) >= c.ncc_side_back
-        back[back] = self._surroundings_held(st, t, k[back], labels) >= BACK_NEIGHBOURS
+        # Where the static layer's map is exact (a camera at rest), a static point's own match at its
+        # place is enough: the synthetic scene's re-found 0.694 -> 0.704, visibility agreement 0.952
+        # -> 0.956; fr1_rpy, whose hand-held frames are seldom exact: its windows' at end 0.835 -> 0.836.
+        sure = np.isin(qt[k[back]], list(exact)) & (labels[k[back]] == 0)
+        back[back] = sure | (self._surroundings_held(st, t, k[back], labels) >= BACK_NEIGHBOURS)
         pos = np.where((back & m.ok)[:, None], m.pos, pos)
         inside = self._inside(pos)
         # A hidden texture-poor point comes back unpinned only where its layer was fitted in this
