@@ -168,7 +168,7 @@ def test_static_camera_background_stays_put(shared_data, name):
         near_unc.append((moved[uncovered] <= 1.0).mean())
         log.info("%s [%d, %d): uncovered pairs %.2f, visible there %.3f, within 1 px %.3f", name, a, b,
                  uncovered.mean(), vis_unc[-1], near_unc[-1])
-    # Measured: visible 0.993-1.000 per chunk; within 1 px 0.956-0.995 (03_blocks), 0.920-0.989
+    # Measured: visible 0.993-1.000 per chunk; within 1 px 0.956-0.993 (03_blocks), 0.920-0.989
     # (pstudio). Before static points were held by the static layer's exact map (tracking._looks)
     # pstudio's were 0.756-0.983: the plain floor and walls beside the moving people were dragged
     # by the people's pinned points, which are on the static layer until they get one of their own.
