@@ -33,16 +33,19 @@ REPO = Path(__file__).resolve().parents[1]
 SIZES = ((640, 480), (1280, 720))
 
 
-def source_frames(n: int) -> np.ndarray:
+def source_frames(n: int) -> tuple[np.ndarray, str]:
+    """The first ``n`` frames of fr1_rpy, else of a synthetic orbit, and which of the two they are:
+    the figures of the two are not comparable, so the run says which it timed."""
     real = REPO.parent / "shared" / "data" / "real" / "tum_fr1_rpy"
     if real.is_dir():
         src = open_source(real)
         frames = [f.rgb for _, f in zip(range(n), src.frames())]
         src.close()
-        return np.stack(frames)
+        return np.stack(frames), f"TUM fr1_rpy ({real})"
     from traceforge.synthetic.render import SceneSpec, render
 
-    return render(SceneSpec(width=640, height=480, n_frames=n, camera="orbit")).rgb
+    return (render(SceneSpec(width=640, height=480, n_frames=n, camera="orbit")).rgb,
+            f"a synthetic orbit ({real} is absent)")
 
 
 def decode_ms(path: Path) -> float:
@@ -69,7 +72,8 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=2)
     args = ap.parse_args()
     cv2.setNumThreads(1)
-    base = source_frames(args.frames)
+    base, what = source_frames(args.frames)
+    print(f"frames: {what}")
     with tempfile.TemporaryDirectory() as tmp:
         for W, H in SIZES:
             frames = np.stack([cv2.resize(f, (W, H), interpolation=cv2.INTER_LINEAR) for f in base])
