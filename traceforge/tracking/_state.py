@@ -32,6 +32,11 @@ class State:
         self._grid = np.zeros(N, np.int64)  # each point's grid (query frame)
         self._q = np.zeros((N, 2))  # each point's position in its reference frame
 
+    def pinned(self, t: int, at_least: float) -> np.ndarray:
+        """(N,) the points visible in frame t and held there by their own texture (``conf`` at
+        least ``at_least``, :attr:`traceforge.config.TrackConfig.pinned_conf`)."""
+        return self.vis[t] & (self.conf[t] >= at_least)
+
     def sort_neighbours(self, q: np.ndarray, qt: np.ndarray) -> None:
         """Sort every point's ``NEAR_FIRST`` nearest neighbours in its own grid once: the grid does not
         move in its reference frame, so a frame mostly picks the allowed ones from these lists

@@ -32,9 +32,9 @@ Per frame t and point (all steps batched over the points; the README's tracker s
    soon as it matches its reference (or, texture-poor, as soon as its patch looks like itself again),
    or when its centre window alone, or one half of its window, matches while its neighbours on the
    layer hold or the static layer's map is exact (an edge nearby still covers part of its window).
-   A grid whose static layer has had
-   no map for :data:`LOST_AFTER` frames (nothing pinned, its reference frame's features not found:
-   its scene left the view) is carried by the flow alone until it is re-anchored.
+   A grid whose static layer has had no map for :data:`LOST_AFTER` frames (nothing pinned, its
+   reference frame's features not found: its scene left the view) is carried by the flow alone
+   until it is re-anchored.
 6. **Mesh.** Each point's affine map is refitted to its nearest pinned neighbours on its layer
    (reference -> frame t), so templates follow rotation and foreshortening without the drift of
    chained Jacobians.
@@ -141,7 +141,7 @@ class FlowLKTracker:
             if len(act):
                 self._step(fs, t, act, qt, q, st)
                 self._mesh_affine(st, t, act, qt, q)
-                held = act[st.vis[t, act] & (st.conf[t, act] >= c.pinned_conf)]
+                held = act[st.pinned(t, c.pinned_conf)[act]]
                 st.A_pin[held] = st.A[held]
         uv = to_source(st.P, s)
         inside = self._inside(st.P)
@@ -208,7 +208,7 @@ class FlowLKTracker:
         use_flow = (~has_m | ((fitted < 2) & was)) & np.all(np.isfinite(fp), 1)
         pos = np.where(pin2[:, None], m2.pos, np.where(use_flow[:, None], fp, m_pred))
         A_new = np.where(use_flow[:, None, None], A_f[rest], A_m)
-        exact = _looks.exact_grids(st, t, qt, q, labels, st.vis[t] & (st.conf[t] >= c.pinned_conf))
+        exact = _looks.exact_grids(st, t, qt, q, labels, st.pinned(t, c.pinned_conf))
         _looks.hold_still(fs, t, k, qt, q, st, labels, pos, ~pin2 & ~use_flow, A_m, exact, c.half_window)
         m = _patch.pick(m1, rest, m2, ~use_flow)
         # Only hidden points are searched for: one that was in view a frame ago and did not pin is
@@ -304,7 +304,7 @@ class FlowLKTracker:
         """Per point ``idx``: the fraction of its ``model_neighbours`` nearest points of the same grid
         and motion layer (``labels``, every point's) that are pinned in frame t (so far)."""
         c = self.cfg
-        pinned = st.vis[t] & (st.conf[t] >= c.pinned_conf)
+        pinned = st.pinned(t, c.pinned_conf)
         everyone = np.ones(len(labels), bool)
         ids, _, valid = st.nearest(idx, everyone, labels, c.model_neighbours)
         return (pinned[ids] & valid).sum(1) / np.maximum(valid.sum(1), 1)
@@ -346,7 +346,7 @@ class FlowLKTracker:
         the mesh does not, and a point on a turning box takes its map from the box, not the floor.
         One batched fit for the points of every grid and layer."""
         c = self.cfg
-        pinned = st.vis[t] & (st.conf[t] >= c.pinned_conf)
+        pinned = st.pinned(t, c.pinned_conf)
         lab = layer_labels(st, qt)
         rows = act[np.all(np.isfinite(st.P[t, act]), 1)]
         if not len(rows):
@@ -442,7 +442,7 @@ class FlowLKTracker:
         pred = np.full((len(gone), 2), np.nan, np.float32)
         M = np.tile(np.eye(2, dtype=np.float32), (len(gone), 1, 1))
         fitted = np.zeros(len(gone), np.int8)
-        pinned = st.vis[t] & (st.conf[t] >= c.pinned_conf)
+        pinned = st.pinned(t, c.pinned_conf)
         # Every point's nearest pinned ones on its layer at once (a layer with fewer pinned points
         # than ``model_neighbours`` gives all of them: the first ``len(src)``, valid).
         near_all, d_all, _ = st.nearest(gone, pinned, labels, c.model_neighbours)
