@@ -51,21 +51,24 @@ def test_flowlk_on_the_hard_scene(hard):
     assert np.percentile(err[pinned], 90) <= 1.0  # points held by their own texture: 0.5 px
     assert np.median(err[both & ~pinned]) > np.median(err[pinned])  # conf tells the two apart
     agree = (tr.vis == gt["vis"]).mean()
-    # Measured 0.956 (goal 0.95; 0.952 before a point re-found by its centre or half window needed
-    # no pinned neighbours where the static layer's map is exact): 0.951 before the alignment's tiles held their own context
+    # Measured 0.960 (goal 0.95; 0.957 before an object's carried points read their neighbours'
+    # residuals as an affine function, 0.952 before a point re-found by its centre or half window
+    # needed no pinned neighbours where the static layer's map is exact): 0.951 before the alignment's tiles held their own context
     # (commit 47cad1e), re-found by one half of the window as well (0.949 without it), by the
     # centre window (0.944 without both), one homography 0.923. What is left is mostly points the
     # ground truth calls visible, at the right place, whose patch an edge still covers on more
     # than one side.
-    assert agree >= 0.945
+    assert agree >= 0.955
     found, n = reappeared(tr, gt)
-    # Measured 0.70 (0.69 before the exact static map waived the pinned neighbours; 0.65 without the
-    # centre window, one homography 0.62; goal 0.90). Points on the plain walls (61 of the 372
-    # events) are carried 5-15 px off before the pole reaches them, and with no texture of their own
-    # nothing can re-find them: 1 of their events is re-found, against 88 % of the textured static
-    # points' and 41 % of the box's. Even with every textured event re-found the figure would be
-    # 0.84: nothing in a frame shows where a point in the middle of a plain wall went.
-    assert n > 100 and found / n >= 0.65
+    # Measured 0.715 (0.704 before an object's carried points read their neighbours' residuals as
+    # an affine function, 0.69 before the exact static map waived the pinned neighbours; 0.65
+    # without the centre window, one homography 0.62; goal 0.90). Points on the plain walls (61 of
+    # the 372 events) are carried 5-15 px off before the pole reaches them, and with no texture of
+    # their own nothing can re-find them: 1 of their events is re-found, against 88 % of the
+    # textured static points' and 52 % of the box's. Even with every textured event re-found the
+    # figure would be 0.84: nothing in a frame shows where a point in the middle of a plain wall
+    # went (its horizontal flow is 0.3-0.5 px a frame off: only the wall's edges move it).
+    assert n > 100 and found / n >= 0.70
     lk = TRACKERS.create("lk", Config()).track(clip, q)
     assert tr.vis[gt["vis"]].mean() >= lk.vis[gt["vis"]].mean() + 0.4  # 0.96 against 0.41
     assert reappeared(lk, gt)[0] < found
@@ -74,10 +77,14 @@ def test_flowlk_on_the_hard_scene(hard):
 def test_moving_box_keeps_its_own_motion_behind_the_pole(hard):
     """The turning box, which the pole covers almost wholly around frame 24: its points keep the
     box's motion layer (an affine map) while hidden and are searched for when it shows again.
-    Measured 2.9 px median at chunk end over its 24 points (goal 1 px: its plain top face is
-    carried, and a few edge points lock onto the floor; 3.2 px before plain points moved to the
-    layer whose map shows their patch, :mod:`._looks`), visible at end 0.92; where the box's own
-    texture pins them (affine-warped reference), 0.38 px median.
+    Measured 0.99 px median at chunk end over its 24 points (goal 1 px), visible at end 0.92; where
+    the box's own texture pins them (affine-warped reference), 0.37 px median. Its carried points
+    (the plain top face) read their box neighbours' residuals as an affine function of where they
+    lie (2.3 px with their weighted mean), and a hidden point is also searched for where the layer
+    of most of its pinned neighbours puts it (2.9 px without: two points last pinned before the
+    box had its layer stayed where the box had been). What is left: four edge points pinned
+    7 px off, where the floor in their window outweighs the box; a plain top point that went
+    back to the static layer as the pole left it; and one point still lost.
 
     Before the alignment's tiles held their own context (commit 47cad1e), LK's coarse level read
     the neighbouring tiles of its mosaic, and which points those were decided the figures: 6.8 px,
@@ -90,7 +97,7 @@ def test_moving_box_keeps_its_own_motion_behind_the_pole(hard):
     pinned = tr.vis & gt["vis"] & (tr.conf >= 0.5) & box[None]
     assert pinned[T // 2:].sum() >= 50 and np.median(err[pinned]) <= 0.5
     end = gt["vis"][-1] & box
-    assert end.sum() >= 20 and np.median(err[-1, end]) <= 4.5
+    assert end.sum() >= 20 and np.median(err[-1, end]) <= 1.25
     assert tr.vis[-1, end].mean() >= 0.85
 
 
@@ -99,7 +106,9 @@ def test_a_plain_box_face_moves_with_its_box_before_a_static_camera(scene):
     degrees, and its plain top face has no texture to pin. Its points move to the box's layer
     because the box's map shows their patch and the static map does not (:mod:`._looks`); before
     that they stayed where the box had been: 33 px median at chunk end (with the pole passing,
-    39 px). Measured 6.5 px (7.1 px with the pole); the static points stay within 1 px (0.998)."""
+    39 px). Measured 6.5 px (6.1 px with the pole: 7.1 before a hidden point was also searched
+    for where most of its pinned neighbours' layer puts it); the static points stay within 1 px
+    (0.998)."""
     for occ in (None, (8, 40)):
         seq = scene(width=W, height=H, n_frames=T, camera="static", object_motion=[(4, 40)], turn_deg=30.0,
                     plain=True, occluder=occ, seed=7)

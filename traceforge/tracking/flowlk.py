@@ -22,13 +22,15 @@ Per frame t and point (all steps batched over the points; the README's tracker s
    layer's map: :mod:`._looks`).
 5. **Re-find.** A point that did not pin at its flow prediction is placed by its own layer's
    map plus the residuals of its nearest pinned neighbours on that layer, interpolated with a
-   robust weight (the grid is a mesh). That is drift-free, and right where the flow is not
+   robust weight (the grid is a mesh; on an object's layer fitted as an affine function of where
+   they lie). That is drift-free, and right where the flow is not
    (texture-poor regions under fast rotation; near an occluder, which drags the flow along; an object
    behind an occluder, whose layer goes on at constant velocity). Where the static layer's map is
    exact (a camera at rest), a static point is placed by that map alone unless its own patch shows
    that it moves with its neighbours (:mod:`._looks`). It is aligned there with a wider
    search, and a hidden textured point is also searched for exhaustively within ``refind_wide_px``
-   (after a long occlusion the prediction can be far off). A point that is not visible comes back as
+   (after a long occlusion the prediction can be far off), around its own layer's place and the
+   place of the layer most of its pinned neighbours are on (it joins that layer if found there). A point that is not visible comes back as
    soon as it matches its reference (or, texture-poor, as soon as its patch looks like itself again),
    or when its centre window alone, or one half of its window, matches while its neighbours on the
    layer hold or the static layer's map is exact (an edge nearby still covers part of its window).
@@ -65,6 +67,9 @@ BACK_NEIGHBOURS = 0.35  # pinned fraction of its layer neighbours a point re-fou
 # reference frame's features not found: its scene has left the view, or is lost in blur) is
 # carried by the flow and not searched for until a map comes back (FlowLKTracker._carry_lost).
 LOST_AFTER = 5
+# A hidden point is also searched for where the layer of most of its pinned grid neighbours puts it,
+# when at least this fraction of its model_neighbours nearest is pinned on that layer.
+OTHER_SUPPORT = 0.375
 
 
 def _lost(st: State) -> list[int]:
@@ -220,9 +225,14 @@ class FlowLKTracker:
                               & (hidden_for <= c.refind_wide_frames))
         wide = wide[np.argsort(hidden_for[wide], kind="stable")[:MAX_SEARCH]]
         if len(wide) and c.refind_wide_px > 0:
-            m3, A3 = self._search(fs, t, k[wide], qt, q, pos[wide], A_new[wide], st.A_pin[k[wide]])
+            other, p_other, A_other = self._other_layer(k[wide], st, t, qt, q, labels)
+            m3, A3, by_other = self._search(fs, t, k[wide], qt, q, pos[wide], A_new[wide], st.A_pin[k[wide]],
+                                            p_other, A_other)
             pin3 = self._pinned(m3)
             w3 = wide[pin3]
+            for r in np.unique(qt[k[w3]]):  # found where the other layer puts it: it moves with that one
+                sel = pin3 & by_other & (qt[k[wide]] == r)
+                st.layers[r].label[k[wide[sel]]] = other[sel]
             pin2[w3], pos[w3], A_new[w3] = True, m3.pos[pin3], A3[pin3]
             m = _patch.merge(m, w3, m3, pin3)
         textured = m.texture >= c.min_texture
@@ -317,28 +327,60 @@ class FlowLKTracker:
             out[sel] = _patch.side_score(fs.grey(r), q[idx[sel]], A[sel], fs.grey(t), pos[sel], self.cfg.half_window)
         return out
 
-    def _search(self, fs, t, idx, qt, q, pred, A, A_pin) -> tuple[_patch.Match, np.ndarray]:
+    def _other_layer(self, idx, st: State, t, qt, q, labels) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per point ``idx`` (hidden): the layer most of its pinned grid neighbours are on, where
+        that is not its own (-1 elsewhere), and that layer's model place (n, 2) and map (n, 2, 2)
+        there (NaN elsewhere). A point last pinned before its object had a layer of its own (the
+        box starts to move, its layer is born frames later) keeps the static layer, and hidden it
+        was placed where the box had been."""
+        c = self.cfg
+        near = st.cand[idx, :c.model_neighbours]
+        held = st.pinned(t, c.pinned_conf)[near]
+        lab_n = np.where(held, labels[near], -1)
+        other = np.full(len(idx), -1, np.int64)
+        for lab in np.unique(lab_n[lab_n >= 0]):
+            n = (lab_n == lab).sum(1)
+            win = (n >= OTHER_SUPPORT * near.shape[1]) & (n > held.sum(1) / 2) & (labels[idx] != lab)
+            other[win] = lab
+        pred = np.full((len(idx), 2), np.nan, np.float32)
+        M = np.tile(np.eye(2, dtype=np.float32), (len(idx), 1, 1))
+        on = np.flatnonzero(other >= 0)
+        if len(on):
+            alt = labels.copy()
+            alt[idx[on]] = other[on]
+            pred[on], M[on], _ = self._motion_model(idx[on], st, t, qt, q, alt)
+        return other, pred, M
+
+    def _search(self, fs, t, idx, qt, q, pred, A, A_pin, p_other, A_other
+                ) -> tuple[_patch.Match, np.ndarray, np.ndarray]:
         """The wide re-find: an exhaustive search within ``refind_wide_px`` of ``pred`` for the
         reference patch warped by the motion model's map and by the point's last pinned map (a
-        surface that turned while it was hidden), then alignment at the best unambiguous place, at
-        full resolution only: the search samples every 2 px, so the place is that near (a pyramid
-        level cost a second full-frame LK set-up per frame; on fr1_rpy delta_avg 0.719 -> 0.720,
-        on the synthetic scene visibility agreement 0.950 -> 0.951, re-found 0.680 -> 0.688)."""
+        surface that turned while it was hidden), and around ``p_other`` (NaN where there is none:
+        :meth:`_other_layer`) for the patch warped by ``A_other``; then alignment at the best
+        unambiguous place, at full resolution only: the search samples every 2 px, so the place is
+        that near (a pyramid level cost a second full-frame LK set-up per frame; on fr1_rpy
+        delta_avg 0.719 -> 0.720, on the synthetic scene visibility agreement 0.950 -> 0.951,
+        re-found 0.680 -> 0.688). Returns the match, its maps and whether it was found around
+        ``p_other``."""
         c = self.cfg
         best = np.full(len(idx), -1.0, np.float32)
         pos, A_best = pred.copy(), A.copy()
+        by_other = np.zeros(len(idx), bool)
         turned = np.abs(A_pin - A).max(axis=(1, 2)) > 0.05  # the last pinned map differs: try it too
-        for A_try, rows in ((A, np.ones(len(idx), bool)), (A_pin, turned)):
+        other = np.all(np.isfinite(p_other), 1)
+        for P_try, A_try, rows, is_other in ((pred, A, np.ones(len(idx), bool), False), (pred, A_pin, turned, False),
+                                             (p_other, A_other, other, True)):
             for r in np.unique(qt[idx[rows]]):
                 sel = np.flatnonzero(rows & (qt[idx] == r))
-                p, score, margin = _patch.search(fs.blurred(r), q[idx[sel]], A_try[sel], fs.blurred(t), pred[sel],
+                p, score, margin = _patch.search(fs.blurred(r), q[idx[sel]], A_try[sel], fs.blurred(t), P_try[sel],
                                                  c.half_window, c.refind_wide_px)
                 score = np.where(margin >= c.refind_margin, score, -1.0)
                 better = score > best[sel]
                 best[sel[better]], pos[sel[better]], A_best[sel[better]] = score[better], p[better], A_try[sel[better]]
+                by_other[sel[better]] = is_other
         m = self._align(fs, t, idx, qt, q, A_best, pos, 3, 0)
         m.ok &= best >= c.ncc_pin
-        return m, A_best
+        return m, A_best, by_other
 
     def _mesh_affine(self, st: State, t: int, act: np.ndarray, qt, q) -> None:
         """Replace the chained affine maps by a fit, from the reference to frame t, to the nearest
@@ -434,10 +476,11 @@ class FlowLKTracker:
 
     def _motion_model(self, gone, st: State, t, qt, q, labels) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Positions (n, 2), linear maps (n, 2, 2) and fit (n,: 0 carried on, 1 few inliers, 2 fitted)
-        in frame t of points ``gone`` from their motion layer
-        (:mod:`._layers`): the layer's homography reference -> t plus the residuals of the nearest
-        points pinned in frame t on the same layer, interpolated (parallax, a non-planar object).
-        NaN where the layer has no homography."""
+        in frame t of points ``gone`` from their motion layer (``labels``, every point's: the
+        layer a point is placed by, :meth:`_other_layer` asks for another) (:mod:`._layers`): the
+        layer's homography reference -> t plus the residuals of the nearest points pinned in frame
+        t on the same layer, interpolated (parallax, a non-planar object). NaN where the layer has
+        no homography."""
         c = self.cfg
         pred = np.full((len(gone), 2), np.nan, np.float32)
         M = np.tile(np.eye(2, dtype=np.float32), (len(gone), 1, 1))
@@ -448,15 +491,15 @@ class FlowLKTracker:
         near_all, d_all, _ = st.nearest(gone, pinned, labels, c.model_neighbours)
         for r in np.unique(qt[gone]):
             lay = st.layers[r]
-            for lab in np.unique(lay.label[gone[qt[gone] == r]]):
-                rows = np.flatnonzero((qt[gone] == r) & (lay.label[gone] == lab))
+            for lab in np.unique(labels[gone[qt[gone] == r]]):
+                rows = np.flatnonzero((qt[gone] == r) & (labels[gone] == lab))
                 H = lay.homography(int(lab), t)
                 if H is None:
                     continue
                 fitted[rows] = 2 if int(lab) in lay.strong else int(int(lab) in lay.now)
                 x = q[gone[rows]].astype(np.float64)
                 pred[rows], M[rows] = _layers.apply(H, x), _layers.jacobian(H, x)
-                src = np.flatnonzero(pinned & (qt == r) & (lay.label == lab))
+                src = np.flatnonzero(pinned & (qt == r) & (labels == lab))
                 if not len(src):
                     continue
                 k = min(c.model_neighbours, len(src))  # ``gone`` are not pinned, so all k are valid
@@ -467,5 +510,17 @@ class FlowLKTracker:
                 # down-weight residuals far from the neighbourhood's median.
                 dev = np.linalg.norm(rn - np.median(rn, axis=1, keepdims=True), axis=-1)
                 w = w / (1.0 + (dev / c.model_outlier_px) ** 2)
-                pred[rows] += np.einsum("nk,nki->ni", w, rn) / w.sum(1, keepdims=True)
+                if int(lab) > 0 and k >= 3:
+                    # An object's affine map misplaces a face it was not fitted to (a turning box's
+                    # plain top, carried by its textured sides), and by a different amount along
+                    # the face: the residuals vary across the neighbourhood, so they are fitted
+                    # by an affine function of the reference offset and read at the point (the
+                    # synthetic box at chunk end 2.3 -> 1.0 px). Measured and dropped for the
+                    # static layer: fr1_rpy's fixed chunks at end 0.917 -> 0.884 (its parallax
+                    # and rolling shutter are not affine over a neighbourhood).
+                    x0 = (q[near] - q[gone[rows]][:, None]).astype(np.float64)
+                    b, _ = _affine_fit(x0, rn + x0, w, c.model_ridge)
+                    pred[rows] += b.astype(np.float32)
+                else:
+                    pred[rows] += np.einsum("nk,nki->ni", w, rn) / w.sum(1, keepdims=True)
         return pred, M, fitted
