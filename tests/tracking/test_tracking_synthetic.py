@@ -106,9 +106,11 @@ def test_a_plain_box_face_moves_with_its_box_before_a_static_camera(scene):
     degrees, and its plain top face has no texture to pin. Its points move to the box's layer
     because the box's map shows their patch and the static map does not (:mod:`._looks`); before
     that they stayed where the box had been: 33 px median at chunk end (with the pole passing,
-    39 px). Measured 6.5 px (6.1 px with the pole: 7.1 before a hidden point was also searched
-    for where most of its pinned neighbours' layer puts it); the static points stay within 1 px
-    (0.998)."""
+    39 px). Measured 3.8 px (0.6 px with the pole); 6.5 and 6.1 px before the box's layer, born
+    at frame 12, adopted the points around it that had stopped pinning a frame or two earlier and
+    were held where the box had been (:meth:`._layers.Layers.adopt`); 7.1 px with the pole before
+    a hidden point was also searched for where most of its pinned neighbours' layer puts it. The
+    static points stay within 1 px (0.998)."""
     for occ in (None, (8, 40)):
         seq = scene(width=W, height=H, n_frames=T, camera="static", object_motion=[(4, 40)], turn_deg=30.0,
                     plain=True, occluder=occ, seed=7)
@@ -118,7 +120,7 @@ def test_a_plain_box_face_moves_with_its_box_before_a_static_camera(scene):
         tr = TRACKERS.create("flowlk", Config()).track(clip, q)
         err = np.linalg.norm(np.nan_to_num(tr.uv, nan=1e6) - gt["uv"], axis=-1)
         end = gt["vis"][-1] & gt["moving"]
-        assert end.sum() >= 15 and np.median(err[-1, end]) <= 8.0, occ
+        assert end.sum() >= 15 and np.median(err[-1, end]) <= 5.0, occ
         static = tr.vis & gt["vis"] & (gt["object"] == 0)[None]
         assert (err[static] <= 1.0).mean() >= 0.99, occ  # 0.998 and 0.994
 

@@ -14,7 +14,9 @@ by *its own* layer, not by whatever surrounds it now (a box behind a passing pol
 the box, not with the pole or the floor). A layer with no pinned point in frame t (an object wholly
 covered) is extrapolated from its last two fits at constant velocity. Layer 0 is where every point
 starts; pinned points that no layer explains and that agree among themselves on a map of their own
-start a new layer.
+start a new layer. That happens frames after the object began to move (its motion must be clearly
+its own), so the new layer adopts the static-layer points around it that stopped pinning in
+between, where their last pinned position moved with it (:meth:`Layers.adopt`).
 """
 
 from __future__ import annotations
@@ -26,6 +28,11 @@ NEW_LAYER = 3.0  # unexplained points start a layer when this many outlier scale
 RATIO = 0.8  # Lowe's ratio test of a feature match (:func:`feature_homography`)
 ANCHOR_ITERS = 300  # RANSAC iterations of a feature homography: enough at a third of the matches agreeing
 MAX_EXTRAPOLATE = 12  # frames a covered layer is carried at constant velocity, then held
+# A point joins a layer started after it stopped pinning when this fraction of its 8 nearest grid
+# neighbours are in that layer's region (:meth:`Layers.adopt`): the synthetic static-camera box
+# (two of its points) 6.1 -> 0.6 px at chunk end; at 3/8 neither joined.
+ADOPT_SUPPORT = 0.25
+REGION_STEPS = 1.5  # points hang together within this many grid steps (:func:`_one_region`)
 
 
 def apply(H: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -42,6 +49,30 @@ def jacobian(H: np.ndarray, x: np.ndarray) -> np.ndarray:
     return J.astype(np.float32)
 
 
+def _one_region(x: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    """(n,) bool: the points of ``x`` (n, 2) in the largest group of them that hang together, each
+    within REGION_STEPS grid steps of another (the step: the median nearest-neighbour distance of
+    ``grid``)."""
+    if len(grid) < 2 or len(x) < 2:
+        return np.ones(len(x), bool)
+    D = np.linalg.norm(grid[:, None] - grid[None], axis=-1)
+    np.fill_diagonal(D, np.inf)
+    step = float(np.median(D.min(1)))
+    A = np.linalg.norm(x[:, None] - x[None], axis=-1) <= REGION_STEPS * step
+    comp = -np.ones(len(x), np.int64)
+    for i in range(len(x)):
+        if comp[i] >= 0:
+            continue
+        comp[i], todo = i, [i]
+        while todo:
+            j = todo.pop()
+            nb = np.flatnonzero(A[j] & (comp < 0))
+            comp[nb] = i
+            todo.extend(nb.tolist())
+    big = np.bincount(comp).argmax()
+    return comp == big
+
+
 class Layers:
     """Layer labels of the points of one query grid and each layer's map history (3x3 matrices)."""
 
@@ -54,11 +85,12 @@ class Layers:
         self._next = 1
         self.now: dict[int, np.ndarray] = {}  # label -> H fitted in the current frame
         self.strong: set[int] = set()  # labels fitted in the current frame from min_points inliers or more
+        self.born: int | None = None  # the layer started in the current frame, if any
 
     def fit(self, t: int, q: np.ndarray, p: np.ndarray, pinned: np.ndarray) -> None:
         """Fit each layer to its points ``pinned`` (indices) at positions ``p`` in frame t, move
         pinned points to the layer that explains them, and start a layer from the unexplained."""
-        self.now, self.strong = {}, set()
+        self.now, self.strong, self.born = {}, set(), None
         for lab in np.unique(self.label[pinned]):
             mem = pinned[self.label[pinned] == lab]
             if len(mem) >= self.min_points:
@@ -85,9 +117,45 @@ class Layers:
                 self.label[rest[fit[1]]] = self._next
                 self.now[self._next] = fit[0]
                 self.strong.add(self._next)
+                self.born = self._next
                 self._next += 1
         for lab, H in self.now.items():
             self._record(lab, t, H)
+
+    def adopt(self, lab: int, mine: np.ndarray, q: np.ndarray, P: np.ndarray, held: np.ndarray, t: int,
+              frames: int, near: np.ndarray) -> None:
+        """Move to layer ``lab``, started in frame t, the static-layer points of this grid
+        (``mine`` (N,) bool) not pinned in frame t, near the layer (:data:`ADOPT_SUPPORT` of their
+        ``near`` (N, 8) nearest grid neighbours in its region), whose last pinned position within
+        ``frames`` frames (``P`` (T, N, 2) positions, ``held`` (T, N) pinned) that layer's members
+        explain and the static layer's do not, each fitted in that frame. A layer starts only once its
+        motion is clearly its own, frames after its object began to move; a point of it that
+        stopped pinning in between (blur, an edge, a hand) kept the static layer, and was placed
+        where its object had been."""
+        mem = np.flatnonzero(self.label == lab)
+        mem = mem[_one_region(q[mem], q[mine & held[t]])]  # not a far group RANSAC let in with it
+        region = np.zeros(len(self.label), bool)
+        region[mem] = True
+        cand = np.flatnonzero(mine & (self.label == 0) & ~held[t])
+        cand = cand[region[near[cand]].mean(1) >= ADOPT_SUPPORT]
+        a = max(0, t - frames)
+        h = held[a:t, cand]
+        seen = h.any(0)
+        last = a + len(h) - 1 - np.argmax(h[::-1], 0)
+        for tl in np.unique(last[seen]):
+            c = cand[seen & (last == tl)]
+            new = mem[held[tl, mem]]
+            static = np.setdiff1d(np.flatnonzero(mine & (self.label == 0) & held[tl]), c)
+            if len(new) < 4 or len(static) < self.min_points:
+                continue
+            f_new = self._ransac(q[new], P[tl, new], affine=True)
+            f_static = self._ransac(q[static], P[tl, static], affine=False)
+            if f_new is None or f_static is None:
+                continue
+            x = q[c].astype(np.float64)
+            r_new = np.linalg.norm(apply(f_new[0], x) - P[tl, c], axis=1)
+            r_static = np.linalg.norm(apply(f_static[0], x) - P[tl, c], axis=1)
+            self.label[c[(r_new < self.outlier_px) & (r_static > r_new + self.outlier_px)]] = lab
 
     def anchor(self, lab: int, t: int, H: np.ndarray) -> None:
         """Take ``H``, measured another way (:func:`feature_homography`), as the map of layer

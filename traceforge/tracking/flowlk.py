@@ -179,6 +179,9 @@ class FlowLKTracker:
             on = act[pin1 & (qt[act] == r)]
             lay = st.layers[r]
             lay.fit(t, q, st.P[t], on)
+            if lay.born is not None:  # its points that stopped pinning before it was born join it
+                lay.adopt(lay.born, qt == r, q, st.P, st.vis & (st.conf >= c.pinned_conf), t,
+                          c.refind_wide_frames, st.cand[:, :8])
             if 0 not in lay.now and c.anchor_inliers > 0 and t >= st.anchor_next.get(int(r), 0):
                 self._anchor(fs, int(r), t, lay, st)
             st.unfitted[int(r)] = 0 if 0 in lay.now else st.unfitted.get(int(r), 0) + 1
