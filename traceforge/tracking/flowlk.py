@@ -22,15 +22,16 @@ Per frame t and point (all steps batched over the points; the README's tracker s
    layer's map: :mod:`._looks`).
 5. **Re-find.** A point that did not pin at its flow prediction is placed by its own layer's
    map plus the residuals of its nearest pinned neighbours on that layer, interpolated with a
-   robust weight (the grid is a mesh; on an object's layer fitted as an affine function of where
-   they lie). That is drift-free, and right where the flow is not
+   robust weight (the grid is a mesh, :mod:`._mesh`; on an object's layer fitted as an affine
+   function of where they lie). That is drift-free, and right where the flow is not
    (texture-poor regions under fast rotation; near an occluder, which drags the flow along; an object
    behind an occluder, whose layer goes on at constant velocity). Where the static layer's map is
    exact (a camera at rest), a static point is placed by that map alone unless its own patch shows
    that it moves with its neighbours (:mod:`._looks`). It is aligned there with a wider
    search, and a hidden textured point is also searched for exhaustively within ``refind_wide_px``
    (after a long occlusion the prediction can be far off), around its own layer's place and the
-   place of the layer most of its pinned neighbours are on (it joins that layer if found there). A point that is not visible comes back as
+   place of the layer most of its pinned neighbours are on (it joins that layer if found there;
+   :mod:`._refind`). A point that is not visible comes back as
    soon as it matches its reference (or, texture-poor, as soon as its patch looks like itself again),
    or when its centre window alone, or one half of its window, matches while its neighbours on the
    layer hold or the static layer's map is exact (an edge nearby still covers part of its window).
@@ -56,7 +57,7 @@ import numpy as np
 from ..config import Config
 from ..registry import TRACKERS
 from ..types import Clip, Tracks
-from . import _layers, _looks, _patch
+from . import _layers, _looks, _mesh, _patch, _refind
 from ._frames import FrameStore, to_source, to_work, work_scale
 from ._state import State, layer_labels
 
@@ -67,9 +68,6 @@ BACK_NEIGHBOURS = 0.35  # pinned fraction of its layer neighbours a point re-fou
 # reference frame's features not found: its scene has left the view, or is lost in blur) is
 # carried by the flow and not searched for until a map comes back (FlowLKTracker._carry_lost).
 LOST_AFTER = 5
-# A hidden point is also searched for where the layer of most of its pinned grid neighbours puts it,
-# when at least this fraction of its model_neighbours nearest is pinned on that layer.
-OTHER_SUPPORT = 0.375
 
 
 def _lost(st: State) -> list[int]:
@@ -88,20 +86,6 @@ def split_queries(queries: np.ndarray, n_frames: int) -> tuple[np.ndarray, np.nd
     if len(t) and (t.min() < 0 or t.max() >= n_frames or np.any(t != q[:, 0])):
         raise ValueError("query frame indices must be integers within the clip")
     return t, q[:, 1:]
-
-
-def _affine_fit(x0: np.ndarray, x1: np.ndarray, w: np.ndarray, ridge: float) -> tuple[np.ndarray, np.ndarray]:
-    """Weighted least squares ``x1 ~ M x0 + b`` per row set: x0, x1 (n, K, 2) centred on the point
-    being predicted, w (n, K). A ridge pulls M towards the mean displacement's identity map when the
-    neighbours are few or collinear. Returns (b (n, 2), M (n, 2, 2))."""
-    X = np.concatenate([x0, np.ones(x0.shape[:2] + (1,))], -1)  # (n, K, 3)
-    Xw = np.swapaxes(X * w[..., None], 1, 2)  # (n, 3, K)
-    G, R = Xw @ X, Xw @ x1  # (n, 3, 3), (n, 3, 2)
-    reg = ridge * np.einsum("nk->n", w)[:, None, None] * np.diag([1.0, 1.0, 0.0])[None]
-    prior = np.zeros((1, 3, 2))
-    prior[0, 0, 0] = prior[0, 1, 1] = 1.0
-    sol = np.linalg.solve(G + reg + 1e-9 * np.eye(3)[None], R + reg @ prior)
-    return sol[:, 2, :], np.transpose(sol[:, :2, :], (0, 2, 1))
 
 
 @TRACKERS.register("flowlk", auto_priority=90)
@@ -145,7 +129,7 @@ class FlowLKTracker:
             act = np.flatnonzero(qt < t)
             if len(act):
                 self._step(fs, t, act, qt, q, st)
-                self._mesh_affine(st, t, act, qt, q)
+                _mesh.mesh_affine(self.cfg, st, t, act, qt, q)
                 held = act[st.pinned(t, c.pinned_conf)[act]]
                 st.A_pin[held] = st.A[held]
         uv = to_source(st.P, s)
@@ -204,7 +188,7 @@ class FlowLKTracker:
         # hypothesis (verified by its match score) let false matches pin on fr1_rpy (delta_avg 0.64
         # against 0.70), and the flow alone for carried points drifts (0.61).
         labels = layer_labels(st, qt)  # final for this frame: the model and the re-find share them
-        m_pred, A_m, fitted = self._motion_model(k, st, t, qt, q, labels)
+        m_pred, A_m, fitted = _mesh.motion_model(c, k, st, t, qt, q, labels)
         m2 = self._align(fs, t, k, qt, q, A_m, m_pred, c.refind_px, 1)
         has_m = np.all(np.isfinite(m_pred), 1)
         pin2 = self._pinned(m2) & has_m
@@ -228,8 +212,8 @@ class FlowLKTracker:
                               & (hidden_for <= c.refind_wide_frames))
         wide = wide[np.argsort(hidden_for[wide], kind="stable")[:MAX_SEARCH]]
         if len(wide) and c.refind_wide_px > 0:
-            other, p_other, A_other = self._other_layer(k[wide], st, t, qt, q, labels)
-            m3, A3, by_other = self._search(fs, t, k[wide], qt, q, pos[wide], A_new[wide], st.A_pin[k[wide]],
+            other, p_other, A_other = _mesh.other_layer(c, k[wide], st, t, qt, q, labels)
+            m3, A3, by_other = _refind.search(c, self._align, fs, t, k[wide], qt, q, pos[wide], A_new[wide], st.A_pin[k[wide]],
                                             p_other, A_other)
             pin3 = self._pinned(m3)
             w3 = wide[pin3]
@@ -252,12 +236,12 @@ class FlowLKTracker:
         # _patch.align).
         back = ~pin2 & ~was & textured & (fitted > 0) & np.all(np.isfinite(m_pred), 1) & self._inside(m.pos)
         side = np.flatnonzero(back & (m.score_centre < c.ncc_centre_back))
-        back[side] = self._side_score(fs, t, k[side], qt, q, A_new[side], m.pos[side]) >= c.ncc_side_back
+        back[side] = _refind.side_score(c, fs, t, k[side], qt, q, A_new[side], m.pos[side]) >= c.ncc_side_back
         # Where the static layer's map is exact (a camera at rest), a static point's own match at its
         # place is enough: the synthetic scene's re-found 0.694 -> 0.704, visibility agreement 0.952
         # -> 0.956; fr1_rpy, whose hand-held frames are seldom exact: its windows' at end 0.835 -> 0.836.
         sure = np.isin(qt[k[back]], list(exact)) & (labels[k[back]] == 0)
-        back[back] = sure | (self._surroundings_held(st, t, k[back], labels) >= BACK_NEIGHBOURS)
+        back[back] = sure | (_refind.surroundings_held(c, st, t, k[back], labels) >= BACK_NEIGHBOURS)
         pos = np.where((back & m.ok)[:, None], m.pos, pos)
         inside = self._inside(pos)
         # A hidden texture-poor point comes back unpinned only where its layer was fitted in this
@@ -313,118 +297,6 @@ class FlowLKTracker:
         n = st.anchor_fails[r] = st.anchor_fails.get(r, 0) + 1
         st.anchor_next[r] = t + (1 if n < 3 else 2 if n < 6 else 4)
 
-    def _surroundings_held(self, st: State, t: int, idx: np.ndarray, labels: np.ndarray) -> np.ndarray:
-        """Per point ``idx``: the fraction of its ``model_neighbours`` nearest points of the same grid
-        and motion layer (``labels``, every point's) that are pinned in frame t (so far)."""
-        c = self.cfg
-        pinned = st.pinned(t, c.pinned_conf)
-        everyone = np.ones(len(labels), bool)
-        ids, _, valid = st.nearest(idx, everyone, labels, c.model_neighbours)
-        return (pinned[ids] & valid).sum(1) / np.maximum(valid.sum(1), 1)
-
-    def _side_score(self, fs, t, idx, qt, q, A, pos) -> np.ndarray:
-        """:func:`._patch.side_score` of points ``idx`` at ``pos`` in frame t, by reference frame."""
-        out = np.zeros(len(idx), np.float32)
-        for r in np.unique(qt[idx]):
-            sel = np.flatnonzero(qt[idx] == r)
-            out[sel] = _patch.side_score(fs.grey(r), q[idx[sel]], A[sel], fs.grey(t), pos[sel], self.cfg.half_window)
-        return out
-
-    def _other_layer(self, idx, st: State, t, qt, q, labels) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Per point ``idx`` (hidden): the layer most of its pinned grid neighbours are on, where
-        that is not its own (-1 elsewhere), and that layer's model place (n, 2) and map (n, 2, 2)
-        there (NaN elsewhere). A point last pinned before its object had a layer of its own (the
-        box starts to move, its layer is born frames later) keeps the static layer, and hidden it
-        was placed where the box had been."""
-        c = self.cfg
-        near = st.cand[idx, :c.model_neighbours]
-        held = st.pinned(t, c.pinned_conf)[near]
-        lab_n = np.where(held, labels[near], -1)
-        other = np.full(len(idx), -1, np.int64)
-        for lab in np.unique(lab_n[lab_n >= 0]):
-            n = (lab_n == lab).sum(1)
-            win = (n >= OTHER_SUPPORT * near.shape[1]) & (n > held.sum(1) / 2) & (labels[idx] != lab)
-            other[win] = lab
-        pred = np.full((len(idx), 2), np.nan, np.float32)
-        M = np.tile(np.eye(2, dtype=np.float32), (len(idx), 1, 1))
-        on = np.flatnonzero(other >= 0)
-        if len(on):
-            alt = labels.copy()
-            alt[idx[on]] = other[on]
-            pred[on], M[on], _ = self._motion_model(idx[on], st, t, qt, q, alt)
-        return other, pred, M
-
-    def _search(self, fs, t, idx, qt, q, pred, A, A_pin, p_other, A_other
-                ) -> tuple[_patch.Match, np.ndarray, np.ndarray]:
-        """The wide re-find: an exhaustive search within ``refind_wide_px`` of ``pred`` for the
-        reference patch warped by the motion model's map and by the point's last pinned map (a
-        surface that turned while it was hidden), and around ``p_other`` (NaN where there is none:
-        :meth:`_other_layer`) for the patch warped by ``A_other``; then alignment at the best
-        unambiguous place, at full resolution only: the search samples every 2 px, so the place is
-        that near (a pyramid level cost a second full-frame LK set-up per frame; on fr1_rpy
-        delta_avg 0.719 -> 0.720, on the synthetic scene visibility agreement 0.950 -> 0.951,
-        re-found 0.680 -> 0.688). Returns the match, its maps and whether it was found around
-        ``p_other``."""
-        c = self.cfg
-        best = np.full(len(idx), -1.0, np.float32)
-        pos, A_best = pred.copy(), A.copy()
-        by_other = np.zeros(len(idx), bool)
-        turned = np.abs(A_pin - A).max(axis=(1, 2)) > 0.05  # the last pinned map differs: try it too
-        other = np.all(np.isfinite(p_other), 1)
-        for P_try, A_try, rows, is_other in ((pred, A, np.ones(len(idx), bool), False), (pred, A_pin, turned, False),
-                                             (p_other, A_other, other, True)):
-            for r in np.unique(qt[idx[rows]]):
-                sel = np.flatnonzero(rows & (qt[idx] == r))
-                p, score, margin = _patch.search(fs.blurred(r), q[idx[sel]], A_try[sel], fs.blurred(t), P_try[sel],
-                                                 c.half_window, c.refind_wide_px)
-                score = np.where(margin >= c.refind_margin, score, -1.0)
-                better = score > best[sel]
-                best[sel[better]], pos[sel[better]], A_best[sel[better]] = score[better], p[better], A_try[sel[better]]
-                by_other[sel[better]] = is_other
-        m = self._align(fs, t, idx, qt, q, A_best, pos, 3, 0)
-        m.ok &= best >= c.ncc_pin
-        return m, A_best, by_other
-
-    def _mesh_affine(self, st: State, t: int, act: np.ndarray, qt, q) -> None:
-        """Replace the chained affine maps by a fit, from the reference to frame t, to the nearest
-        pinned points of the same reference frame and motion layer: chaining flow Jacobians drifts,
-        the mesh does not, and a point on a turning box takes its map from the box, not the floor.
-        One batched fit for the points of every grid and layer."""
-        c = self.cfg
-        pinned = st.pinned(t, c.pinned_conf)
-        lab = layer_labels(st, qt)
-        rows = act[np.all(np.isfinite(st.P[t, act]), 1)]
-        if not len(rows):
-            return
-        key = qt * (int(lab.max()) + 1) + lab  # one key per (grid, layer)
-        groups, inv = np.unique(key[rows], return_inverse=True)
-        have, n = np.unique(key[pinned], return_counts=True)
-        n_src = np.zeros(len(groups), np.int64)
-        found = np.isin(groups, have)
-        n_src[found] = n[np.searchsorted(have, groups[found])]
-        for g in np.flatnonzero(n_src < 4):  # too few pinned neighbours: the layer's own map
-            on = rows[inv == g]
-            H = st.layers[int(qt[on[0]])].homography(int(lab[on[0]]), t)
-            if H is not None:
-                st.A[on] = _layers.jacobian(H, q[on].astype(np.float64))
-        fit = n_src[inv] >= 4
-        rows, inv = rows[fit], inv[fit]
-        if not len(rows):
-            return
-        near, dn, valid = st.nearest(rows, pinned, lab, c.model_neighbours)  # a point does not explain itself
-        med = np.zeros(len(groups))
-        for g in np.unique(inv):
-            on = inv == g
-            med[g] = np.median(dn[on][valid[on]])
-        x0 = q[near] - q[rows][:, None]
-        x1 = st.P[t, near] - st.P[t, rows][:, None]
-        w = np.where(valid, 1.0 / (dn + med[inv][:, None] + 1e-3), 0.0)
-        for _ in range(2):
-            b, m = _affine_fit(x0, x1, w, c.model_ridge)
-            res = np.linalg.norm(np.einsum("nij,nkj->nki", m, x0) + b[:, None] - x1, axis=-1)
-            w = w / (1.0 + (res / c.model_outlier_px) ** 2)
-        st.A[rows] = m.astype(np.float32)
-
     def _evidence(self, m: _patch.Match) -> np.ndarray:
         """(N,) evidence that a point is not in view: a textured point matches its reference at
         neither scale, a texture-poor one's patch changed to something else (a new mean or new
@@ -477,53 +349,3 @@ class FlowLKTracker:
         J[:, :, 1] = (f[:, 2] - f[:, 3]) / (2 * h)
         return np.eye(2, dtype=np.float32)[None] + np.clip(J, -0.3, 0.3)
 
-    def _motion_model(self, gone, st: State, t, qt, q, labels) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Positions (n, 2), linear maps (n, 2, 2) and fit (n,: 0 carried on, 1 few inliers, 2 fitted)
-        in frame t of points ``gone`` from their motion layer (``labels``, every point's: the
-        layer a point is placed by, :meth:`_other_layer` asks for another) (:mod:`._layers`): the
-        layer's homography reference -> t plus the residuals of the nearest points pinned in frame
-        t on the same layer, interpolated (parallax, a non-planar object). NaN where the layer has
-        no homography."""
-        c = self.cfg
-        pred = np.full((len(gone), 2), np.nan, np.float32)
-        M = np.tile(np.eye(2, dtype=np.float32), (len(gone), 1, 1))
-        fitted = np.zeros(len(gone), np.int8)
-        pinned = st.pinned(t, c.pinned_conf)
-        # Every point's nearest pinned ones on its layer at once (a layer with fewer pinned points
-        # than ``model_neighbours`` gives all of them: the first ``len(src)``, valid).
-        near_all, d_all, _ = st.nearest(gone, pinned, labels, c.model_neighbours)
-        for r in np.unique(qt[gone]):
-            lay = st.layers[r]
-            for lab in np.unique(labels[gone[qt[gone] == r]]):
-                rows = np.flatnonzero((qt[gone] == r) & (labels[gone] == lab))
-                H = lay.homography(int(lab), t)
-                if H is None:
-                    continue
-                fitted[rows] = 2 if int(lab) in lay.strong else int(int(lab) in lay.now)
-                x = q[gone[rows]].astype(np.float64)
-                pred[rows], M[rows] = _layers.apply(H, x), _layers.jacobian(H, x)
-                src = np.flatnonzero(pinned & (qt == r) & (labels == lab))
-                if not len(src):
-                    continue
-                k = min(c.model_neighbours, len(src))  # ``gone`` are not pinned, so all k are valid
-                near, d = near_all[rows, :k], d_all[rows, :k]
-                w = 1.0 / (d + c.model_reach_px) ** 2
-                rn = st.P[t, near] - _layers.apply(H, q[near].reshape(-1, 2)).reshape(near.shape + (2,))  # (n, k, 2)
-                # A neighbour mislabelled for a frame (it just started moving) disagrees with the rest:
-                # down-weight residuals far from the neighbourhood's median.
-                dev = np.linalg.norm(rn - np.median(rn, axis=1, keepdims=True), axis=-1)
-                w = w / (1.0 + (dev / c.model_outlier_px) ** 2)
-                if int(lab) > 0 and k >= 3:
-                    # An object's affine map misplaces a face it was not fitted to (a turning box's
-                    # plain top, carried by its textured sides), and by a different amount along
-                    # the face: the residuals vary across the neighbourhood, so they are fitted
-                    # by an affine function of the reference offset and read at the point (the
-                    # synthetic box at chunk end 2.3 -> 1.0 px). Measured and dropped for the
-                    # static layer: fr1_rpy's fixed chunks at end 0.917 -> 0.884 (its parallax
-                    # and rolling shutter are not affine over a neighbourhood).
-                    x0 = (q[near] - q[gone[rows]][:, None]).astype(np.float64)
-                    b, _ = _affine_fit(x0, rn + x0, w, c.model_ridge)
-                    pred[rows] += b.astype(np.float32)
-                else:
-                    pred[rows] += np.einsum("nk,nki->ni", w, rn) / w.sum(1, keepdims=True)
-        return pred, M, fitted
