@@ -157,20 +157,31 @@ def test_static_camera_background_stays_put(shared_data, name):
     r = 7
     ui = np.clip(np.rint(q[:, 0]).astype(int), r, W - r - 1)
     vi = np.clip(np.rint(q[:, 1]).astype(int), r, H - r - 1)
-    vis_unc, near_unc = [], []
+    # Away from what moves (the "away from the hands"): the point and every grid point
+    # within 2.5 grid steps of it are uncovered throughout the chunk.
+    dist = np.linalg.norm(q[:, None] - q[None], axis=-1)
+    around = dist <= 2.5 * np.sort(dist, 1)[:, 1].max() + 1e-6
+    vis_unc, near_unc, near_away = [], [], []
     for a, b, clip in chunks(frames):
         tr = TRACKERS.create("flowlk", Config()).track(clip, q)
         g = np.stack([cv2.cvtColor(f, cv2.COLOR_RGB2GRAY).astype(np.float32) for f in clip.frames])
         patches = np.stack([g[:, v - r: v + r + 1, u - r: u + r + 1] for u, v in zip(ui, vi)], 1)
         uncovered = np.abs(patches - patches[:1]).mean((2, 3)) < 6.0
         moved = np.linalg.norm(np.nan_to_num(tr.uv, nan=1e6) - q[None], axis=-1)
+        away = uncovered & ~(around & ~uncovered.all(0)[None]).any(1)[None]
         vis_unc.append(tr.vis[uncovered].mean())
         near_unc.append((moved[uncovered] <= 1.0).mean())
-        log.info("%s [%d, %d): uncovered pairs %.2f, visible there %.3f, within 1 px %.3f", name, a, b,
-                 uncovered.mean(), vis_unc[-1], near_unc[-1])
-    # Measured: visible 0.993-1.000 per chunk; within 1 px 0.956-0.993 (03_blocks), 0.920-0.989
-    # (pstudio). Before static points were held by the static layer's exact map (tracking._looks)
-    # pstudio's were 0.756-0.983: the plain floor and walls beside the moving people were dragged
-    # by the people's pinned points, which are on the static layer until they get one of their own.
+        near_away.append((moved[away] <= 1.0).mean())
+        log.info("%s [%d, %d): uncovered pairs %.2f, visible there %.3f, within 1 px %.3f (away from "
+                 "what moves: %d pairs, %.4f)", name, a, b, uncovered.mean(), vis_unc[-1], near_unc[-1],
+                 away.sum(), near_away[-1])
+    # Measured: visible 0.995-1.000 per chunk; within 1 px 0.956-0.993 (03_blocks), 0.957-0.991
+    # (pstudio); away from what moves 0.997-1.000 and 0.985-1.000. Before a camera at rest got the
+    # identity for its static map (tracking._layers._at_rest) pstudio's were 0.920-0.989, away
+    # 0.947-1.000 (its homography, fitted to noise, bent a pixel off near the frame's edges); before
+    # static points were held by the static layer's exact map (tracking._looks) 0.756-0.983: the
+    # plain floor and walls beside the moving people were dragged by the people's pinned points,
+    # which are on the static layer until they get one of their own.
     assert min(vis_unc) >= 0.98
-    assert min(near_unc) >= (0.95 if name == "03_blocks.mp4" else 0.90) and np.mean(near_unc) >= 0.95
+    assert min(near_unc) >= 0.95 and np.mean(near_unc) >= 0.97
+    assert min(near_away) >= 0.98, near_away

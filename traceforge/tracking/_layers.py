@@ -3,10 +3,11 @@
 A grid over a scene with a moving object moves as a few layers: the camera's motion of the static
 scene, and each object's own. One map per layer (reference frame -> frame t) is fitted by RANSAC to
 the layer's points pinned in frame t: a homography for layer 0, the static scene (exact for camera
-rotation and for a plane), an affine map for an object's layer. An object is small and seldom one
-plane (a box shows two or three faces): a homography's projective terms fitted to its few points
-threw its hidden or mislabelled points tens of pixels off, and which points had pinned decided how
-far (the synthetic scene's box at chunk end over random tie-breaks of the mesh's neighbours:
+rotation and for a plane; the identity where that explains it about as well, a camera at rest,
+whose homography fitted to noise bent a pixel off near the frame's edges), an affine map for an
+object's layer. An object is small and seldom one plane (a box shows two or three faces): a
+homography's projective terms fitted to its few points threw its hidden or mislabelled points tens
+of pixels off, and which points had pinned decided how far (the synthetic scene's box at chunk end over random tie-breaks of the mesh's neighbours:
 3.0-13.9 px with a homography, 6.7-7.0 px with an affine map).
 
 Every point keeps the layer it was last explained by, so a point that is hidden or lost is predicted
@@ -33,6 +34,10 @@ MAX_EXTRAPOLATE = 12  # frames a covered layer is carried at constant velocity, 
 # (two of its points) 6.1 -> 0.6 px at chunk end; at 3/8 neither joined.
 ADOPT_SUPPORT = 0.25
 REGION_STEPS = 1.5  # points hang together within this many grid steps (:func:`_one_region`)
+# The static layer's map is the identity where that explains its inliers within this much of their
+# homography's median residual (:func:`_at_rest`): on pstudio.mp4 0.05, 0.1 and 0.2 px give the
+# same figures.
+AT_REST_PX = 0.1
 
 
 def apply(H: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -47,6 +52,15 @@ def jacobian(H: np.ndarray, x: np.ndarray) -> np.ndarray:
     w = p[:, 2, None, None]
     J = H[None, :2, :2] / w - (p[:, :2, None] / w) * H[None, 2:3, :2] / w
     return J.astype(np.float32)
+
+
+def _at_rest(H: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The identity where it explains the static layer's inliers ``x`` -> ``y`` (n, 2) about as well
+    as their homography ``H`` (a camera at rest): the homography's eight parameters fitted to noise
+    and a few mislabelled points bend it by a pixel near the frame's edges."""
+    r_h = np.median(np.linalg.norm(apply(H, x.astype(np.float64)) - y, axis=1))
+    r_i = np.median(np.linalg.norm(x - y, axis=1))
+    return np.eye(3) if r_i <= r_h + AT_REST_PX else H
 
 
 def _one_region(x: np.ndarray, grid: np.ndarray) -> np.ndarray:
@@ -95,6 +109,8 @@ class Layers:
             mem = pinned[self.label[pinned] == lab]
             if len(mem) >= self.min_points:
                 fit = self._ransac(q[mem], p[mem], affine=int(lab) > 0)
+                if fit is not None and int(lab) == 0:
+                    fit = (_at_rest(fit[0], q[mem][fit[1]], p[mem][fit[1]]), fit[1])
                 if fit is not None:
                     self.now[int(lab)] = fit[0]
                     if fit[1].sum() >= self.min_points:
