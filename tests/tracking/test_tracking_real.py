@@ -175,13 +175,15 @@ def test_static_camera_background_stays_put(shared_data, name):
         log.info("%s [%d, %d): uncovered pairs %.2f, visible there %.3f, within 1 px %.3f (away from "
                  "what moves: %d pairs, %.4f)", name, a, b, uncovered.mean(), vis_unc[-1], near_unc[-1],
                  away.sum(), near_away[-1])
-    # Measured: visible 0.995-1.000 per chunk; within 1 px 0.956-0.993 (03_blocks), 0.957-0.991
-    # (pstudio); away from what moves 0.997-1.000 and 0.985-1.000. Before a camera at rest got the
-    # identity for its static map (tracking._layers._at_rest) pstudio's were 0.920-0.989, away
-    # 0.947-1.000 (its homography, fitted to noise, bent a pixel off near the frame's edges); before
-    # static points were held by the static layer's exact map (tracking._looks) 0.756-0.983: the
-    # plain floor and walls beside the moving people were dragged by the people's pinned points,
-    # which are on the static layer until they get one of their own.
+    # Measured: visible 0.995-1.000 per chunk; within 1 px 0.956-0.993 (03_blocks), 0.972-0.991
+    # (pstudio); away from what moves 0.997-1.000 and 0.995-1.000 (0.957-0.991 and 0.985-1.000
+    # before a static point's "moving" verdict cleared where the map's place shows its reference,
+    # tracking._looks.STILL_GREY). Before a camera at rest got the identity for its static map
+    # (tracking._layers._at_rest) pstudio's were 0.920-0.989, away 0.947-1.000 (its homography,
+    # fitted to noise, bent a pixel off near the frame's edges); before static points were held by
+    # the static layer's exact map (tracking._looks) 0.756-0.983: the plain floor and walls beside
+    # the moving people were dragged by the people's pinned points, which are on the static layer
+    # until they get one of their own.
     assert min(vis_unc) >= 0.98
     assert min(near_unc) >= 0.95 and np.mean(near_unc) >= 0.97
-    assert min(near_away) >= 0.98, near_away
+    assert min(near_away) >= 0.99, near_away

@@ -17,10 +17,11 @@ are settled by comparing the point's reference patch with the frame at the candi
   its textured sides). But people filmed by a static camera (non-rigid, slow at first: no layer of
   their own) leave their pinned points on the static layer, and the plain floor and walls beside
   them were dragged along: on ``pstudio.mp4`` 24 % of one chunk's uncovered background pairs ended
-  more than 1 px from where they started (8 % now). So where the static layer's map is exact (its
+  more than 1 px from where they started (3 % now). So where the static layer's map is exact (its
   pinned points' median residual under :data:`EXACT_PX`), a static point is placed by the map
   alone unless its patch shows that it moves with its neighbours. That verdict is kept until its
-  patch says the opposite: a plain surface looks alike at both places most of the time.
+  patch says the opposite, or the map's place shows the reference itself (:data:`STILL_GREY`): a
+  plain surface looks alike at both places most of the time.
 """
 
 from __future__ import annotations
@@ -40,6 +41,10 @@ CLEARLY = (1.2, 0.2)
 # 0.69-2.49 px, whose figures do not move at 0.6 or 0.7).
 EXACT_PX = 0.6
 APART_PX = 1.0  # the neighbours' place and the map's differ by more than this: a choice to make
+# The map's place shows the reference itself: its difference is under this many grey levels (the
+# blurred frames' noise is under one; pstudio.mp4's worst chunk within 1 px 0.957 -> 0.966 at 1,
+# 0.972 at 2, 0.975 at 3; the synthetic scenes and 03_blocks.mp4 do not move).
+STILL_GREY = 2.0
 SUPPORT = 3 / 8  # of a point's 8 nearest grid neighbours, on a layer it may move to
 
 
@@ -101,6 +106,11 @@ def hold_still(fs, t: int, k: np.ndarray, qt: np.ndarray, q: np.ndarray, st: Sta
         d_model = _patch.difference(ref, q[k[rows]], A[rows], cur, pos[rows], half)
         d_map = _patch.difference(ref, q[k[rows]], A[rows], cur, base, half)
         ids = k[rows]
-        st.moving[ids] = (st.moving[ids] | _clearly_worse(d_map, d_model)) & ~_clearly_worse(d_model, d_map)
+        # The verdict holds while both places look alike (a plain face that moves looks like itself
+        # at both), but not where the map's place shows the reference itself and the model's does
+        # not clearly beat it: plain floor beside pstudio.mp4's people, shown "moving" once by a
+        # passing shadow, was carried 2-17 px off for the rest of the chunk.
+        show = _clearly_worse(d_map, d_model)
+        st.moving[ids] = (st.moving[ids] | show) & ~_clearly_worse(d_model, d_map) & ~((d_map < STILL_GREY) & ~show)
         still = ~st.moving[ids]
         pos[rows[still]] = base[still]
