@@ -53,9 +53,9 @@ def test_flowlk_on_the_hard_scene(hard):
     agree = (tr.vis == gt["vis"]).mean()
     # Measured 0.960 (goal 0.95; 0.957 before an object's carried points read their neighbours'
     # residuals as an affine function, 0.952 before a point re-found by its centre or half window
-    # needed no pinned neighbours where the static layer's map is exact): 0.951 before the alignment's tiles held their own context
-    # (commit 47cad1e), re-found by one half of the window as well (0.949 without it), by the
-    # centre window (0.944 without both), one homography 0.923. What is left is mostly points the
+    # needed no pinned neighbours where the static layer's map is exact): 0.951 before the
+    # alignment's tiles held their own context (commit 47cad1e), re-found by one half of the window
+    # as well (0.949 without it), by the centre window (0.944 without both), one homography 0.923. What is left is mostly points the
     # ground truth calls visible, at the right place, whose patch an edge still covers on more
     # than one side.
     assert agree >= 0.955

@@ -7,8 +7,9 @@ rotation and for a plane; the identity where that explains it about as well, a c
 whose homography fitted to noise bent a pixel off near the frame's edges), an affine map for an
 object's layer. An object is small and seldom one plane (a box shows two or three faces): a
 homography's projective terms fitted to its few points threw its hidden or mislabelled points tens
-of pixels off, and which points had pinned decided how far (the synthetic scene's box at chunk end over random tie-breaks of the mesh's neighbours:
-3.0-13.9 px with a homography, 6.7-7.0 px with an affine map).
+of pixels off, and which points had pinned decided how far (the synthetic scene's box at chunk end
+over random tie-breaks of the mesh's neighbours: 3.0-13.9 px with a homography, 6.7-7.0 px with an
+affine map).
 
 Every point keeps the layer it was last explained by, so a point that is hidden or lost is predicted
 by *its own* layer, not by whatever surrounds it now (a box behind a passing pole keeps sliding with
@@ -63,15 +64,11 @@ def _at_rest(H: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.eye(3) if r_i <= r_h + AT_REST_PX else H
 
 
-def _one_region(x: np.ndarray, grid: np.ndarray) -> np.ndarray:
+def _one_region(x: np.ndarray, step: float) -> np.ndarray:
     """(n,) bool: the points of ``x`` (n, 2) in the largest group of them that hang together, each
-    within REGION_STEPS grid steps of another (the step: the median nearest-neighbour distance of
-    ``grid``)."""
-    if len(grid) < 2 or len(x) < 2:
+    within REGION_STEPS grid steps (``step`` pixels) of another."""
+    if len(x) < 2:
         return np.ones(len(x), bool)
-    D = np.linalg.norm(grid[:, None] - grid[None], axis=-1)
-    np.fill_diagonal(D, np.inf)
-    step = float(np.median(D.min(1)))
     A = np.linalg.norm(x[:, None] - x[None], axis=-1) <= REGION_STEPS * step
     comp = -np.ones(len(x), np.int64)
     for i in range(len(x)):
@@ -139,17 +136,17 @@ class Layers:
             self._record(lab, t, H)
 
     def adopt(self, lab: int, mine: np.ndarray, q: np.ndarray, P: np.ndarray, held: np.ndarray, t: int,
-              frames: int, near: np.ndarray) -> None:
+              frames: int, near: np.ndarray, step: float) -> None:
         """Move to layer ``lab``, started in frame t, the static-layer points of this grid
-        (``mine`` (N,) bool) not pinned in frame t, near the layer (:data:`ADOPT_SUPPORT` of their
-        ``near`` (N, 8) nearest grid neighbours in its region), whose last pinned position within
-        ``frames`` frames (``P`` (T, N, 2) positions, ``held`` (T, N) pinned) that layer's members
-        explain and the static layer's do not, each fitted in that frame. A layer starts only once its
-        motion is clearly its own, frames after its object began to move; a point of it that
-        stopped pinning in between (blur, an edge, a hand) kept the static layer, and was placed
-        where its object had been."""
+        (``mine`` (N,) bool) that are not pinned in frame t, lie near the layer (:data:`ADOPT_SUPPORT`
+        of their ``near`` (N, 8) nearest grid neighbours in its region; ``step``: the grid's
+        spacing, pixels), and whose last pinned position within ``frames`` frames (``P`` (T, N, 2)
+        positions, ``held`` (T, N) pinned) that layer's members explain and the static layer's do
+        not, each fitted in that frame. A layer starts only once its motion is clearly its own,
+        frames after its object began to move; a point of it that stopped pinning in between (blur,
+        an edge, a hand) kept the static layer, and was placed where its object had been."""
         mem = np.flatnonzero(self.label == lab)
-        mem = mem[_one_region(q[mem], q[mine & held[t]])]  # not a far group RANSAC let in with it
+        mem = mem[_one_region(q[mem], step)]  # not a far group RANSAC let in with it
         region = np.zeros(len(self.label), bool)
         region[mem] = True
         cand = np.flatnonzero(mine & (self.label == 0) & ~held[t])

@@ -111,6 +111,7 @@ def hold_still(fs, t: int, k: np.ndarray, qt: np.ndarray, q: np.ndarray, st: Sta
         # not clearly beat it: plain floor beside pstudio.mp4's people, shown "moving" once by a
         # passing shadow, was carried 2-17 px off for the rest of the chunk.
         show = _clearly_worse(d_map, d_model)
-        st.moving[ids] = (st.moving[ids] | show) & ~_clearly_worse(d_model, d_map) & ~((d_map < STILL_GREY) & ~show)
+        back_home = (d_map < STILL_GREY) & ~show
+        st.moving[ids] = (st.moving[ids] | show) & ~_clearly_worse(d_model, d_map) & ~back_home
         still = ~st.moving[ids]
         pos[rows[still]] = base[still]

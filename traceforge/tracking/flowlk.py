@@ -165,7 +165,7 @@ class FlowLKTracker:
             lay.fit(t, q, st.P[t], on)
             if lay.born is not None:  # its points that stopped pinning before it was born join it
                 lay.adopt(lay.born, qt == r, q, st.P, st.vis & (st.conf >= c.pinned_conf), t,
-                          c.refind_wide_frames, st.cand[:, :8])
+                          c.refind_wide_frames, st.cand[:, :8], float(np.median(st.cand_d[qt == r, 0])))
             if 0 not in lay.now and c.anchor_inliers > 0 and t >= st.anchor_next.get(int(r), 0):
                 self._anchor(fs, int(r), t, lay, st)
             st.unfitted[int(r)] = 0 if 0 in lay.now else st.unfitted.get(int(r), 0) + 1
@@ -213,8 +213,8 @@ class FlowLKTracker:
         wide = wide[np.argsort(hidden_for[wide], kind="stable")[:MAX_SEARCH]]
         if len(wide) and c.refind_wide_px > 0:
             other, p_other, A_other = _mesh.other_layer(c, k[wide], st, t, qt, q, labels)
-            m3, A3, by_other = _refind.search(c, self._align, fs, t, k[wide], qt, q, pos[wide], A_new[wide], st.A_pin[k[wide]],
-                                            p_other, A_other)
+            m3, A3, by_other = _refind.search(c, self._align, fs, t, k[wide], qt, q, pos[wide], A_new[wide],
+                                              st.A_pin[k[wide]], p_other, A_other)
             pin3 = self._pinned(m3)
             w3 = wide[pin3]
             for r in np.unique(qt[k[w3]]):  # found where the other layer puts it: it moves with that one
