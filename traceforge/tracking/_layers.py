@@ -55,6 +55,13 @@ def jacobian(H: np.ndarray, x: np.ndarray) -> np.ndarray:
     return J.astype(np.float32)
 
 
+def own_row(d: np.ndarray, labs: np.ndarray, label: np.ndarray, missing: float) -> np.ndarray:
+    """Per point (column of ``d`` (len(labs), n), one row per layer ``labs``, sorted): its value in
+    the row of its own layer ``label`` (n,), or ``missing`` where that layer has no row."""
+    i = np.minimum(np.searchsorted(labs, label), len(labs) - 1)
+    return np.where(labs[i] == label, d[i, np.arange(len(label))], missing)
+
+
 def _at_rest(H: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """The identity where it explains the static layer's inliers ``x`` -> ``y`` (n, 2) about as well
     as their homography ``H`` (a camera at rest): the homography's eight parameters fitted to noise
@@ -190,8 +197,7 @@ class Layers:
             return
         labs = np.array(sorted(self.now))
         d = np.stack([np.linalg.norm(apply(self.now[lab], q[idx]) - flow_pos, axis=1) for lab in labs])
-        own = np.array([d[list(labs).index(lab), i] if lab in self.now else np.inf
-                        for i, lab in enumerate(self.label[idx])])
+        own = own_row(d, labs, self.label[idx], np.inf)
         best = d.argmin(0)
         want = np.where(d[best, np.arange(len(idx))] < own - self.outlier_px, labs[best], -1)
         # Two frames in a row: a single frame's flow is dragged by an occluder's edge, and a point

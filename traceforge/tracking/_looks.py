@@ -65,10 +65,9 @@ def follow_looks(fs, t: int, r: int, idx: np.ndarray, q: np.ndarray, st: State, 
     x = q[idx].astype(np.float64)
     d = np.stack([_patch.difference(ref, q[idx], _layers.jacobian(lay.now[lab], x), cur,
                                     _layers.apply(lay.now[lab], x), half) for lab in labs])
-    own_i = np.minimum(np.searchsorted(labs, lay.label[idx]), len(labs) - 1)
     cols = np.arange(len(idx))
     best = d.argmin(0)
-    own = np.where(labs[own_i] == lay.label[idx], d[own_i, cols], -np.inf)  # own layer not fitted: stay
+    own = _layers.own_row(d, labs, lay.label[idx], -np.inf)  # own layer not fitted: stay
     near = lay.label[st.cand[idx, :8]] == labs[best][:, None]
     move = (labs[best] != lay.label[idx]) & _clearly_worse(own, d[best, cols]) & (near.mean(1) >= SUPPORT)
     lay.label[idx[move]] = labs[best[move]]

@@ -76,7 +76,6 @@ def mesh_affine(c: TrackConfig, st: State, t: int, act: np.ndarray, qt, q) -> No
     st.A[rows] = m.astype(np.float32)
 
 
-
 def motion_model(c: TrackConfig, gone: np.ndarray, st: State, t: int, qt: np.ndarray, q: np.ndarray,
                  labels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Positions (n, 2), linear maps (n, 2, 2) and fit (n,: 0 carried on, 1 few inliers, 2 fitted)

@@ -20,7 +20,6 @@ def surroundings_held(c: TrackConfig, st: State, t: int, idx: np.ndarray, labels
     return (pinned[ids] & valid).sum(1) / np.maximum(valid.sum(1), 1)
 
 
-
 def side_score(c: TrackConfig, fs, t, idx, qt, q, A, pos) -> np.ndarray:
     """:func:`._patch.side_score` of points ``idx`` at ``pos`` in frame t, by reference frame."""
     out = np.zeros(len(idx), np.float32)
@@ -28,7 +27,6 @@ def side_score(c: TrackConfig, fs, t, idx, qt, q, A, pos) -> np.ndarray:
         sel = np.flatnonzero(qt[idx] == r)
         out[sel] = _patch.side_score(fs.grey(r), q[idx[sel]], A[sel], fs.grey(t), pos[sel], c.half_window)
     return out
-
 
 
 def search(c: TrackConfig, align, fs, t: int, idx: np.ndarray, qt: np.ndarray, q: np.ndarray, pred: np.ndarray,
