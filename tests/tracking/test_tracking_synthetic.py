@@ -51,24 +51,29 @@ def test_flowlk_on_the_hard_scene(hard):
     assert np.percentile(err[pinned], 90) <= 1.0  # points held by their own texture: 0.5 px
     assert np.median(err[both & ~pinned]) > np.median(err[pinned])  # conf tells the two apart
     agree = (tr.vis == gt["vis"]).mean()
-    # Measured 0.960 (goal 0.95; 0.957 before an object's carried points read their neighbours'
-    # residuals as an affine function, 0.952 before a point re-found by its centre or half window
-    # needed no pinned neighbours where the static layer's map is exact): 0.951 before the
-    # alignment's tiles held their own context (commit 47cad1e), re-found by one half of the window
-    # as well (0.949 without it), by the centre window (0.944 without both), one homography 0.923. What is left is mostly points the
-    # ground truth calls visible, at the right place, whose patch an edge still covers on more
-    # than one side.
-    assert agree >= 0.955
+    # Measured 0.954 (goal 0.95): 0.961 before the static layer's parallax (:mod:`_parallax`),
+    # which buys the re-found figure below and costs this one: the box's first motion, before it
+    # has a layer of its own, is explained as parallax, its layer is born a frame later and three
+    # of its points stay behind; a table point beside the box is dragged off. Before that: 0.957
+    # before an object's carried points read their neighbours' residuals as an affine function,
+    # 0.952 before a point re-found by its centre or half window needed no pinned neighbours where
+    # the static layer's map is exact, 0.951 before the alignment's tiles held their own context
+    # (commit 47cad1e), 0.949 without the half window, 0.944 without the centre window, one
+    # homography 0.923. What is left is mostly points the ground truth calls visible, at the right
+    # place, whose patch an edge still covers on more than one side.
+    assert agree >= 0.95
     found, n = reappeared(tr, gt)
-    # Measured 0.715 (0.704 before an object's carried points read their neighbours' residuals as
-    # an affine function, 0.69 before the exact static map waived the pinned neighbours; 0.65
-    # without the centre window, one homography 0.62; goal 0.90). Points on the plain walls (61 of
-    # the 372 events) are carried 5-15 px off before the pole reaches them, and with no texture of
-    # their own nothing can re-find them: 1 of their events is re-found, against 88 % of the
-    # textured static points' and 52 % of the box's. Even with every textured event re-found the
-    # figure would be 0.84: nothing in a frame shows where a point in the middle of a plain wall
-    # went (its horizontal flow is 0.3-0.5 px a frame off: only the wall's edges move it).
-    assert n > 100 and found / n >= 0.70
+    # Measured 0.747 (goal 0.90): 0.715 before the static layer's parallax (:mod:`_parallax`), which
+    # places a hidden point of the static box by its own depth, not by the floor around it (textured
+    # static events 243 -> 255 of 270). Before that: 0.704 before an object's carried points read
+    # their neighbours' residuals as an affine function, 0.69 before the exact static map waived the
+    # pinned neighbours; 0.65 without the centre window, one homography 0.62. Points on the plain
+    # walls (61 of the 372 events) are carried 5-15 px off before the pole reaches them, and with no
+    # texture of their own nothing can re-find them: 1 of their events is re-found. Even with every
+    # other event re-found the figure would be 0.84: nothing in a frame shows where a point in the
+    # middle of a plain wall went (its horizontal flow is 0.3-0.5 px a frame off: only the wall's
+    # edges move it; the wall's own parallax would need a textured point on it).
+    assert n > 100 and found / n >= 0.74
     lk = TRACKERS.create("lk", Config()).track(clip, q)
     assert tr.vis[gt["vis"]].mean() >= lk.vis[gt["vis"]].mean() + 0.4  # 0.96 against 0.41
     assert reappeared(lk, gt)[0] < found

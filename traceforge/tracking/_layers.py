@@ -26,6 +26,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from ._parallax import Parallax
+
 NEW_LAYER = 3.0  # unexplained points start a layer when this many outlier scales off every layer
 RATIO = 0.8  # Lowe's ratio test of a feature match (:func:`feature_homography`)
 ANCHOR_ITERS = 300  # RANSAC iterations of a feature homography: enough at a third of the matches agreeing
@@ -104,6 +106,7 @@ class Layers:
         self.now: dict[int, np.ndarray] = {}  # label -> H fitted in the current frame
         self.strong: set[int] = set()  # labels fitted in the current frame from min_points inliers or more
         self.born: int | None = None  # the layer started in the current frame, if any
+        self.parallax = Parallax(n)  # the static layer's points off its homography (:mod:`._parallax`)
 
     def fit(self, t: int, q: np.ndarray, p: np.ndarray, pinned: np.ndarray) -> None:
         """Fit each layer to its points ``pinned`` (indices) at positions ``p`` in frame t, move
@@ -119,9 +122,13 @@ class Layers:
                     self.now[int(lab)] = fit[0]
                     if fit[1].sum() >= self.min_points:
                         self.strong.add(int(lab))
+        self.parallax.e = None
+        if 0 in self.now and not np.array_equal(self.now[0], np.eye(3)):  # at rest: no parallax
+            self.parallax.update(t, self.now[0], q, p, pinned[self.label[pinned] == 0])
         if self.now:
             labs = np.array(sorted(self.now))
-            res = np.stack([np.linalg.norm(apply(self.now[lab], q[pinned]) - p[pinned], axis=1) for lab in labs])
+            res = np.stack([np.linalg.norm(self.place(lab, self.now[lab], q, pinned) - p[pinned], axis=1)
+                            for lab in labs])
             best = res.argmin(0)
             r_best = res[best, np.arange(len(pinned))]
             ok = r_best < self.outlier_px
@@ -176,6 +183,12 @@ class Layers:
             r_new = np.linalg.norm(apply(f_new[0], x) - P[tl, c], axis=1)
             r_static = np.linalg.norm(apply(f_static[0], x) - P[tl, c], axis=1)
             self.label[c[(r_new < self.outlier_px) & (r_static > r_new + self.outlier_px)]] = lab
+
+    def place(self, lab: int, H: np.ndarray, q: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """(len(idx), 2) where layer ``lab``'s map ``H`` of this frame puts points ``idx``: on the
+        static layer plus each point's own parallax (:mod:`._parallax`), where the frame has one."""
+        x = apply(H, q[idx].astype(np.float64))
+        return x + self.parallax.shift(H, q, idx).astype(np.float32) if lab == 0 else x
 
     def anchor(self, lab: int, t: int, H: np.ndarray) -> None:
         """Take ``H``, measured another way (:func:`feature_homography`), as the map of layer

@@ -79,10 +79,11 @@ def exact_grids(st: State, t: int, qt: np.ndarray, q: np.ndarray, labels: np.nda
     ``pinned`` ((N,) bool) points' median residual under :data:`EXACT_PX` (at least 8 of them)."""
     out = set()
     for r in np.unique(qt[qt < t]):
-        H = st.layers[int(r)].now.get(0)
+        lay = st.layers[int(r)]
+        H = lay.now.get(0)
         src = np.flatnonzero(pinned & (qt == r) & (labels == 0))
         if H is not None and len(src) >= 8 and \
-                np.median(np.linalg.norm(st.P[t, src] - _layers.apply(H, q[src]), axis=1)) < EXACT_PX:
+                np.median(np.linalg.norm(st.P[t, src] - lay.place(0, H, q, src), axis=1)) < EXACT_PX:
             out.add(int(r))
     return out
 
@@ -94,9 +95,9 @@ def hold_still(fs, t: int, k: np.ndarray, qt: np.ndarray, q: np.ndarray, st: Sta
     and the point's own patch does not show that it moves with its neighbours. Updates ``pos`` in
     place and each point's verdict ``st.moving``."""
     for r in sorted(exact & set(np.unique(qt[k]).tolist())):
-        H = st.layers[r].now[0]
+        lay = st.layers[r]
         rows = np.flatnonzero(free & (qt[k] == r) & (labels[k] == 0) & np.all(np.isfinite(pos), 1))
-        base = _layers.apply(H, q[k[rows]])
+        base = lay.place(0, lay.now[0], q, k[rows])
         apart = np.linalg.norm(pos[rows] - base, axis=1) > APART_PX
         rows, base = rows[apart], base[apart]
         if not len(rows):

@@ -100,14 +100,14 @@ def motion_model(c: TrackConfig, gone: np.ndarray, st: State, t: int, qt: np.nda
                 continue
             fitted[rows] = 2 if int(lab) in lay.strong else int(int(lab) in lay.now)
             x = q[gone[rows]].astype(np.float64)
-            pred[rows], M[rows] = _layers.apply(H, x), _layers.jacobian(H, x)
+            pred[rows], M[rows] = lay.place(int(lab), H, q, gone[rows]), _layers.jacobian(H, x)
             src = np.flatnonzero(pinned & (qt == r) & (labels == lab))
             if not len(src):
                 continue
             k = min(c.model_neighbours, len(src))  # ``gone`` are not pinned, so all k are valid
             near, d = near_all[rows, :k], d_all[rows, :k]
             w = 1.0 / (d + c.model_reach_px) ** 2
-            rn = st.P[t, near] - _layers.apply(H, q[near].reshape(-1, 2)).reshape(near.shape + (2,))  # (n, k, 2)
+            rn = st.P[t, near] - lay.place(int(lab), H, q, near.ravel()).reshape(near.shape + (2,))  # (n, k, 2)
             # A neighbour mislabelled for a frame (it just started moving) disagrees with the rest:
             # down-weight residuals far from the neighbourhood's median.
             dev = np.linalg.norm(rn - np.median(rn, axis=1, keepdims=True), axis=-1)
