@@ -92,7 +92,7 @@ class Parallax:
         ph, G = _lin(H, q[idx].astype(np.float64))
         r = p[idx].astype(np.float64) - ph
         if not self._fits:
-            e = _start(r, ph) if len(idx) >= START_POINTS else None
+            e = _start(r, ph)
             if e is not None:
                 self._add(idx, G, r, e)
                 self._fits = [(t, e)]
