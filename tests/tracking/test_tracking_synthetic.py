@@ -51,8 +51,9 @@ def test_flowlk_on_the_hard_scene(hard):
     assert np.percentile(err[pinned], 90) <= 1.0  # points held by their own texture: 0.5 px
     assert np.median(err[both & ~pinned]) > np.median(err[pinned])  # conf tells the two apart
     agree = (tr.vis == gt["vis"]).mean()
-    # Measured 0.954 (goal 0.95): 0.961 before the static layer's parallax (:mod:`_parallax`),
-    # which buys the re-found figure below and costs this one: the box's first motion, before it
+    # Measured 0.956 (goal 0.95): 0.954 before a plain wall's points took its plane's parallax
+    # (:mod:`_planes`), 0.961 before the static layer's parallax (:mod:`_parallax`), which bought
+    # the re-found figure below and cost this one: the box's first motion, before it
     # has a layer of its own, is explained as parallax, its layer is born a frame later and three
     # of its points stay behind; a table point beside the box is dragged off. Before that: 0.957
     # before an object's carried points read their neighbours' residuals as an affine function,
@@ -63,17 +64,18 @@ def test_flowlk_on_the_hard_scene(hard):
     # place, whose patch an edge still covers on more than one side.
     assert agree >= 0.95
     found, n = reappeared(tr, gt)
-    # Measured 0.747 (goal 0.90): 0.715 before the static layer's parallax (:mod:`_parallax`), which
-    # places a hidden point of the static box by its own depth, not by the floor around it (textured
+    # Measured 0.890 (goal 0.90): 0.747 before the plain wall's and box 2's points took the
+    # parallax of their planes, fitted to their edges (:mod:`_planes`; the back wall's events 9 ->
+    # 61 of 69, box 2's 0 -> 2 of 6): the floor's homography carried them 5-15 px off before the
+    # pole reached them. 0.715 before the static layer's parallax (:mod:`_parallax`), which places
+    # a hidden point of the static box by its own depth, not by the floor around it (textured
     # static events 243 -> 255 of 270). Before that: 0.704 before an object's carried points read
-    # their neighbours' residuals as an affine function, 0.69 before the exact static map waived the
-    # pinned neighbours; 0.65 without the centre window, one homography 0.62. Points on the plain
-    # walls (61 of the 372 events) are carried 5-15 px off before the pole reaches them, and with no
-    # texture of their own nothing can re-find them: 1 of their events is re-found. Even with every
-    # other event re-found the figure would be 0.84: nothing in a frame shows where a point in the
-    # middle of a plain wall went (its horizontal flow is 0.3-0.5 px a frame off: only the wall's
-    # edges move it; the wall's own parallax would need a textured point on it).
-    assert n > 100 and found / n >= 0.74
+    # their neighbours' residuals as an affine function, 0.69 before the exact static map waived
+    # the pinned neighbours; 0.65 without the centre window, one homography 0.62. What is left (41
+    # of 372): 15 points at the right place (within 2 px) not marked visible in time; 7 on the
+    # wall, mostly its top rows while the pole covers the static box (the frame's epipole term is
+    # carried on: 2-5 px off); 13 on the moving box's layer; 4 on box 2; 2 dragged off.
+    assert n > 100 and found / n >= 0.88
     lk = TRACKERS.create("lk", Config()).track(clip, q)
     assert tr.vis[gt["vis"]].mean() >= lk.vis[gt["vis"]].mean() + 0.4  # 0.96 against 0.41
     assert reappeared(lk, gt)[0] < found

@@ -46,6 +46,7 @@ class FrameStore:
         self.preset = preset
         self._grey: dict[int, np.ndarray] = {}
         self._blur: dict[int, np.ndarray] = {}
+        self._grad: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._flow: dict[tuple[int, int], np.ndarray] = {}
         self._dis = None
         self._feat: dict[int, tuple[np.ndarray, np.ndarray | None]] = {}
@@ -74,6 +75,14 @@ class FrameStore:
 
             self._blur[t] = cv2.GaussianBlur(self.grey(t), (0, 0), BLUR)
         return self._blur[t]
+
+    def gradient(self, t: int) -> tuple[np.ndarray, np.ndarray]:
+        """(gx, gy) float32 of :meth:`blurred` frame t, grey levels per pixel."""
+        if t not in self._grad:
+            from ._planes import gradient
+
+            self._grad[t] = gradient(self.blurred(t))
+        return self._grad[t]
 
     def flow(self, a: int, b: int) -> np.ndarray:
         """Dense DIS flow (H, W, 2) from frame a to frame b in working pixels, computed at

@@ -107,6 +107,7 @@ class Layers:
         self.strong: set[int] = set()  # labels fitted in the current frame from min_points inliers or more
         self.born: int | None = None  # the layer started in the current frame, if any
         self.parallax = Parallax(n)  # the static layer's points off its homography (:mod:`._parallax`)
+        self.planes = None  # its plain regions' planes (:class:`._planes.Planes`), made on first use
 
     def fit(self, t: int, q: np.ndarray, p: np.ndarray, pinned: np.ndarray) -> None:
         """Fit each layer to its points ``pinned`` (indices) at positions ``p`` in frame t, move
@@ -209,7 +210,7 @@ class Layers:
         if len(self.now) < 2 or not len(idx):
             return
         labs = np.array(sorted(self.now))
-        d = np.stack([np.linalg.norm(apply(self.now[lab], q[idx]) - flow_pos, axis=1) for lab in labs])
+        d = np.stack([np.linalg.norm(self.place(lab, self.now[lab], q, idx) - flow_pos, axis=1) for lab in labs])
         own = own_row(d, labs, self.label[idx], np.inf)
         best = d.argmin(0)
         want = np.where(d[best, np.arange(len(idx))] < own - self.outlier_px, labs[best], -1)

@@ -64,7 +64,7 @@ def follow_looks(fs, t: int, r: int, idx: np.ndarray, q: np.ndarray, st: State, 
     ref, cur = fs.blurred(r), fs.blurred(t)
     x = q[idx].astype(np.float64)
     d = np.stack([_patch.difference(ref, q[idx], _layers.jacobian(lay.now[lab], x), cur,
-                                    _layers.apply(lay.now[lab], x), half) for lab in labs])
+                                    lay.place(lab, lay.now[lab], q, idx), half) for lab in labs])
     cols = np.arange(len(idx))
     best = d.argmin(0)
     own = _layers.own_row(d, labs, lay.label[idx], -np.inf)  # own layer not fitted: stay

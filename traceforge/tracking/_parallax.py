@@ -71,17 +71,31 @@ class Parallax:
         self._n = np.zeros(n, np.int64)  # frames fitted
         self.e: np.ndarray | None = None  # this frame's epipole term, None: no parallax this frame
         self._fits: list[tuple[int, np.ndarray]] = []  # the last two frames' fitted terms
+        self.plane = np.full(n, np.nan)  # parallax of the plain plane a point lies on (:mod:`._planes`)
 
     def rho(self, idx: np.ndarray, placing: bool = True) -> np.ndarray:
-        """(len(idx),) each point's parallax, 0 where it is not known: to place a point, fitted
-        over 2 frames, KNOWN_GG and within FIT_PX and R2_LEFT; to fit an epipole term, over one
-        frame and within FIT_PX."""
+        """(len(idx),) each point's parallax, 0 where it is not known (:meth:`own`); to place a
+        point, the parallax of the plain plane it lies on (:mod:`._planes`) where its own is not."""
+        rho, ok = self.own(idx, placing)
+        return np.where(ok, rho, np.nan_to_num(self.plane[idx]) if placing else 0.0)
+
+    def own(self, idx: np.ndarray, placing: bool = True, explained: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """Each point's own fitted parallax and whether it is known: to place a point, fitted over
+        2 frames, KNOWN_GG and within FIT_PX and (``explained``) R2_LEFT; to fit an epipole term,
+        over one frame and within FIT_PX. Without the R2_LEFT test a point on the plane is known
+        too, its parallax 0 (:mod:`._planes`: a wall's foot on the floor)."""
         rho = self._gr[idx] / np.maximum(self._gg[idx], 1e-12)
         left = np.maximum(self._rr[idx] - rho * self._gr[idx], 0.0)  # squared residual of the fit
         ok = (self._n[idx] >= 1) & (left <= FIT_PX ** 2 * np.maximum(self._n[idx], 1))
         if placing:
-            ok &= (self._n[idx] >= 2) & (self._gg[idx] >= KNOWN_GG) & (left <= R2_LEFT * self._rr[idx])
-        return np.where(ok, rho, 0.0)
+            ok &= (self._n[idx] >= 2) & (self._gg[idx] >= KNOWN_GG)
+            if explained:
+                ok &= left <= R2_LEFT * self._rr[idx]
+        return rho, ok
+
+    def fitted(self, t: int) -> bool:
+        """Whether frame t's epipole term was fitted to its points (not carried on)."""
+        return bool(self._fits) and self._fits[-1][0] == t
 
     def update(self, t: int, H: np.ndarray, q: np.ndarray, p: np.ndarray, idx: np.ndarray) -> None:
         """Frame t's epipole term from the static layer's pinned points ``idx`` (at ``p[idx]``, map

@@ -19,7 +19,9 @@ Per frame t and point (all steps batched over the points; the README's tracker s
    own, each with a RANSAC map reference -> t (a homography for the static scene, an affine map for
    an object). A point keeps the layer it was last explained by (a texture-poor one follows the
    layer its flow moves with, or the layer whose map shows its patch clearly better than its own
-   layer's map: :mod:`._looks`).
+   layer's map: :mod:`._looks`). A static point off the homography's plane carries its own
+   parallax (:mod:`._parallax`); a point of a plain wall, which has no texture to learn one from,
+   takes the parallax of the plane fitted to the wall's edges (:mod:`._planes`).
 5. **Re-find.** A point that did not pin at its flow prediction is placed by its own layer's
    map plus the residuals of its nearest pinned neighbours on that layer, interpolated with a
    robust weight (the grid is a mesh, :mod:`._mesh`; on an object's layer fitted as an affine
@@ -57,7 +59,7 @@ import numpy as np
 from ..config import Config
 from ..registry import TRACKERS
 from ..types import Clip, Tracks
-from . import _layers, _looks, _mesh, _patch, _refind
+from . import _layers, _looks, _mesh, _patch, _planes, _refind
 from ._frames import FrameStore, to_source, to_work, work_scale
 from ._state import State, layer_labels
 
@@ -163,6 +165,7 @@ class FlowLKTracker:
             on = act[pin1 & (qt[act] == r)]
             lay = st.layers[r]
             lay.fit(t, q, st.P[t], on)
+            _planes.follow(lay, fs, int(r), t, q, qt == r)
             if lay.born is not None:  # its points that stopped pinning before it was born join it
                 lay.adopt(lay.born, qt == r, q, st.P, st.vis & (st.conf >= c.pinned_conf), t,
                           c.refind_wide_frames, st.cand[:, :8], float(np.median(st.cand_d[qt == r, 0])))
