@@ -11,7 +11,7 @@ import pytest
 
 from traceforge import geometry as geo
 from traceforge.tracking._parallax import Parallax
-from traceforge.tracking._planes import Planes, gradient
+from traceforge.tracking._planes import Planes, gradient, stack
 
 W, H, T = 320, 240, 40
 
@@ -39,7 +39,7 @@ def _run(seq, q, grey, gt, planes: bool):
         Hm, _ = cv2.findHomography(q[pinned], p[pinned], cv2.RANSAC, 1.0)  # the dominant plane: the floor
         par.update(t, Hm, q, p, pinned)
         if pl is not None and par.e is not None and par.fitted(t):
-            pl.update(grey[t], gradient(grey[t]), Hm, par, label)
+            pl.update(stack(grey[t]), Hm, par, label)
         idx = np.arange(len(q))
         base[t] = cv2.perspectiveTransform(q[None].astype(np.float64), Hm)[0]
         out[t] = base[t] + par.shift(Hm, q, idx)

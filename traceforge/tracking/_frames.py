@@ -46,7 +46,7 @@ class FrameStore:
         self.preset = preset
         self._grey: dict[int, np.ndarray] = {}
         self._blur: dict[int, np.ndarray] = {}
-        self._grad: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._grad: dict[int, np.ndarray] = {}
         self._flow: dict[tuple[int, int], np.ndarray] = {}
         self._dis = None
         self._feat: dict[int, tuple[np.ndarray, np.ndarray | None]] = {}
@@ -76,12 +76,12 @@ class FrameStore:
             self._blur[t] = cv2.GaussianBlur(self.grey(t), (0, 0), BLUR)
         return self._blur[t]
 
-    def gradient(self, t: int) -> tuple[np.ndarray, np.ndarray]:
-        """(gx, gy) float32 of :meth:`blurred` frame t, grey levels per pixel."""
+    def planes_stack(self, t: int) -> np.ndarray:
+        """(H, W, 3) float32: :meth:`blurred` frame t and its gradient (:func:`._planes.stack`)."""
         if t not in self._grad:
-            from ._planes import gradient
+            from ._planes import stack
 
-            self._grad[t] = gradient(self.blurred(t))
+            self._grad[t] = stack(self.blurred(t))
         return self._grad[t]
 
     def flow(self, a: int, b: int) -> np.ndarray:

@@ -51,6 +51,11 @@ def gradient(img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return cv2.Sobel(f, cv2.CV_32F, 1, 0) / 8.0, cv2.Sobel(f, cv2.CV_32F, 0, 1) / 8.0
 
 
+def stack(img: np.ndarray) -> np.ndarray:
+    """(H, W, 3) float32: ``img`` and its :func:`gradient`, sampled together by the fit."""
+    return np.dstack([img.astype(np.float32), *gradient(img)])
+
+
 class _Region:
     """One plain region: the pixels its fit reads (n, 2) and their reference values, its grid
     points, its rim's grid points and where each meets it; its fit so far."""
@@ -100,12 +105,11 @@ class Planes:
             near = np.argmin(((q[rim, None] - edge[None]) ** 2).sum(-1), axis=1)
             self.regions.append(_Region(np.c_[u, v].astype(np.float64), ref[v, u], points, rim, edge[near]))
 
-    def update(self, cur_blur: np.ndarray, grad: tuple[np.ndarray, np.ndarray], H: np.ndarray,
-               par: Parallax, label: np.ndarray) -> None:
-        """Fit each region's plane to frame t (``cur_blur``, its ``grad``; static map ``H``, the
-        parallax model ``par`` with this frame's epipole term) and write its parallax into
-        ``par.plane`` at its points: NaN where the plane is not certain."""
-        cur = cur_blur.astype(np.float32)
+    def update(self, cur: np.ndarray, H: np.ndarray, par: Parallax, label: np.ndarray) -> None:
+        """Fit each region's plane to frame t (``cur`` (H, W, 3) float32: the blurred frame and its
+        gradient, :func:`stack`; static map ``H``, the parallax model ``par`` with this frame's
+        epipole term) and write its parallax into ``par.plane`` at its points: NaN where the plane
+        is not certain."""
         e, rho_out = par.e, par.plane
         for reg in self.regions:
             static = label[reg.points] == 0
@@ -113,32 +117,30 @@ class Planes:
             if static.mean() < 0.5:
                 rho_out[reg.points] = np.nan
                 continue
-            self._fit(reg, cur, grad, H, e)
+            self._fit(reg, cur, H, e)
             xq = self.q[reg.points].astype(np.float64)
             xp = np.c_[xq / NORM, np.ones(len(xq))]
             sure = reg.frames >= MIN_FRAMES and self._certain(reg, xq, xp, H, e) and self._rim_agrees(reg, H, par)
             rho_out[reg.points[static]] = (xp @ reg.a)[static] if sure else np.nan
 
     @staticmethod
-    def _fit(reg: _Region, cur: np.ndarray, grad: tuple[np.ndarray, np.ndarray], H: np.ndarray,
-             e: np.ndarray) -> None:
+    def _fit(reg: _Region, cur: np.ndarray, H: np.ndarray, e: np.ndarray) -> None:
         """Gauss-Newton steps of ``reg.a`` with this frame added to the frames before it."""
         ph, G = _lin(H, reg.xy)
         g = np.einsum("nij,j->ni", G, e)
         for _ in range(ITERS):
             a_lin = reg.a.copy()
             pos = (ph + (reg.xt @ a_lin)[:, None] * g).astype(np.float32)
-            mx, my = pos[:, :1], pos[:, 1:]
-            val = cv2.remap(cur, mx, my, cv2.INTER_LINEAR, borderValue=np.nan).ravel()
-            dx = cv2.remap(grad[0], mx, my, cv2.INTER_LINEAR).ravel()
-            dy = cv2.remap(grad[1], mx, my, cv2.INTER_LINEAR).ravel()
+            val, dx, dy = cv2.remap(cur, pos[:, :1], pos[:, 1:], cv2.INTER_LINEAR, borderValue=np.nan
+                                    ).reshape(-1, 3).T  # the frame and its gradient, in one pass
             r = val - reg.ref
             ok = np.isfinite(r)  # outside the frame
             r = np.where(ok, r, 0.0)
             wt = np.where(ok, 1.0 / (1.0 + (r / ROBUST) ** 2), 0.0)
-            J = (dx * g[:, 0] + dy * g[:, 1])[:, None] * reg.xt
-            A = np.einsum("n,ni,nj->ij", wt, J, J)
-            b = A @ a_lin - np.einsum("n,ni,n->i", wt, J, r)
+            J = np.where(ok, dx * g[:, 0] + dy * g[:, 1], 0.0)[:, None] * reg.xt
+            wJ = wt[:, None] * J
+            A = wJ.T @ J
+            b = A @ a_lin - wJ.T @ r
             reg.a = np.linalg.solve(reg.A + A + 1e-9 * np.eye(3), reg.b + b)
         reg.A += A
         reg.b += b
@@ -179,4 +181,4 @@ def follow(lay, fs, r: int, t: int, q: np.ndarray, mine: np.ndarray) -> None:
         return
     if lay.planes is None:
         lay.planes = Planes(fs.blurred(r), q, mine)
-    lay.planes.update(fs.blurred(t), fs.gradient(t), lay.now[0], par, lay.label)
+    lay.planes.update(fs.planes_stack(t), lay.now[0], par, lay.label)
