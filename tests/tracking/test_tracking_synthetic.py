@@ -51,7 +51,8 @@ def test_flowlk_on_the_hard_scene(hard):
     assert np.percentile(err[pinned], 90) <= 1.0  # points held by their own texture: 0.5 px
     assert np.median(err[both & ~pinned]) > np.median(err[pinned])  # conf tells the two apart
     agree = (tr.vis == gt["vis"]).mean()
-    # Measured 0.956 (goal 0.95): 0.954 before a plain wall's points took its plane's parallax
+    # Measured 0.958 (goal 0.95): 0.956 before a hidden point was also scored where its model places
+    # it (:func:`._refind.at_place`), 0.954 before a plain wall's points took its plane's parallax
     # (:mod:`_planes`), 0.961 before the static layer's parallax (:mod:`_parallax`), which bought
     # the re-found figure below and cost this one: the box's first motion, before it
     # has a layer of its own, is explained as parallax, its layer is born a frame later and three
@@ -64,18 +65,22 @@ def test_flowlk_on_the_hard_scene(hard):
     # place, whose patch an edge still covers on more than one side.
     assert agree >= 0.95
     found, n = reappeared(tr, gt)
-    # Measured 0.890 (goal 0.90): 0.747 before the plain wall's and box 2's points took the
-    # parallax of their planes, fitted to their edges (:mod:`_planes`; the back wall's events 9 ->
-    # 61 of 69, box 2's 0 -> 2 of 6): the floor's homography carried them 5-15 px off before the
-    # pole reached them. 0.715 before the static layer's parallax (:mod:`_parallax`), which places
-    # a hidden point of the static box by its own depth, not by the floor around it (textured
-    # static events 243 -> 255 of 270). Before that: 0.704 before an object's carried points read
-    # their neighbours' residuals as an affine function, 0.69 before the exact static map waived
-    # the pinned neighbours; 0.65 without the centre window, one homography 0.62. What is left (41
-    # of 372): 15 points at the right place (within 2 px) not marked visible in time; 7 on the
-    # wall, mostly its top rows while the pole covers the static box (the frame's epipole term is
-    # carried on: 2-5 px off); 13 on the moving box's layer; 4 on box 2; 2 dragged off.
-    assert n > 100 and found / n >= 0.88
+    # Measured 0.901 (335/372; goal 0.90): 0.890 before a hidden textured point was also scored where
+    # its model places it (:func:`._refind.at_place`): its alignment slid off that place where the
+    # pole's edge or the frame's border still covered part of its window (the right place within 0.1
+    # px, the aligned one 7-8 px off). 0.747 before the plain wall's and box 2's points took the
+    # parallax of their planes, fitted to their edges (:mod:`_planes`; the back wall's events 9 -> 61
+    # of 69, box 2's 0 -> 2 of 6): the floor's homography carried them 5-15 px off before the pole
+    # reached them. 0.715 before the static layer's parallax (:mod:`_parallax`), which places a hidden
+    # point of the static box by its own depth, not by the floor around it (textured static events 243
+    # -> 255 of 270). Before that: 0.704 before an object's carried points read their neighbours'
+    # residuals as an affine function, 0.69 before the exact static map waived the pinned neighbours;
+    # 0.65 without the centre window, one homography 0.62. What is left (41 of 372, before at_place):
+    # 15 points at the right place (within 2 px) not marked visible in time (12 after it, their centre
+    # and half windows still below their thresholds there); 7 on the wall, mostly its top rows while
+    # the pole covers the static box (the frame's epipole term is carried on: 2-5 px off); 13 on the
+    # moving box's layer; 4 on box 2; 2 dragged off.
+    assert n > 100 and found / n >= 0.90
     lk = TRACKERS.create("lk", Config()).track(clip, q)
     assert tr.vis[gt["vis"]].mean() >= lk.vis[gt["vis"]].mean() + 0.4  # 0.96 against 0.41
     assert reappeared(lk, gt)[0] < found

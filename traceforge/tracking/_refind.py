@@ -29,6 +29,18 @@ def side_score(c: TrackConfig, fs, t, idx, qt, q, A, pos) -> np.ndarray:
     return out
 
 
+def at_place(c: TrackConfig, align, fs, t: int, idx: np.ndarray, qt: np.ndarray, q: np.ndarray, A: np.ndarray,
+             pos: np.ndarray) -> np.ndarray:
+    """Per hidden point ``idx``: does its centre window, or one half of its window, match its
+    reference at ``pos`` itself, where its model places it? Its alignment can slide off a right
+    place when part of its window is still covered, or lies outside the frame."""
+    m = align(fs, t, idx, qt, q, A, pos, 0, 0)
+    back = m.score_centre >= c.ncc_centre_back
+    rest = np.flatnonzero(~back)
+    back[rest] = side_score(c, fs, t, idx[rest], qt, q, A[rest], pos[rest]) >= c.ncc_side_back
+    return back
+
+
 def search(c: TrackConfig, align, fs, t: int, idx: np.ndarray, qt: np.ndarray, q: np.ndarray, pred: np.ndarray,
            A: np.ndarray, A_pin: np.ndarray, p_other: np.ndarray, A_other: np.ndarray
            ) -> tuple[_patch.Match, np.ndarray, np.ndarray]:

@@ -36,7 +36,8 @@ Per frame t and point (all steps batched over the points; the README's tracker s
    :mod:`._refind`). A point that is not visible comes back as
    soon as it matches its reference (or, texture-poor, as soon as its patch looks like itself again),
    or when its centre window alone, or one half of its window, matches while its neighbours on the
-   layer hold or the static layer's map is exact (an edge nearby still covers part of its window).
+   layer hold or the static layer's map is exact (an edge nearby still covers part of its window),
+   where it was aligned or, where that alignment slid off, at its model's place.
    A grid whose static layer has had no map for :data:`LOST_AFTER` frames (nothing pinned, its
    reference frame's features not found: its scene left the view) is carried by the flow alone
    until it is re-anchored.
@@ -243,10 +244,20 @@ class FlowLKTracker:
         # Where the static layer's map is exact (a camera at rest), a static point's own match at its
         # place is enough: the synthetic scene's re-found 0.694 -> 0.704, visibility agreement 0.952
         # -> 0.956; fr1_rpy, whose hand-held frames are seldom exact: its windows' at end 0.835 -> 0.836.
-        sure = np.isin(qt[k[back]], list(exact)) & (labels[k[back]] == 0)
-        back[back] = sure | (_refind.surroundings_held(c, st, t, k[back], labels) >= BACK_NEIGHBOURS)
+        back[back] = self._may_come_back(st, t, k[back], qt, labels, exact)
         pos = np.where((back & m.ok)[:, None], m.pos, pos)
         inside = self._inside(pos)
+        # The same tests at the model's place, where the alignment slid off it: the rest of the
+        # window, still covered or outside the frame, pulls LK away from a right place (on the
+        # synthetic scene the model's place within 0.1 px of the truth, the aligned one 7-8 px off;
+        # re-found 0.890 -> 0.901, visibility agreement 0.956 -> 0.958; fr1_rpy: one chunk's AJ
+        # 0.629 -> 0.631, the rest equal). Thresholds lower than ncc_centre_back and ncc_side_back
+        # there brought back points still covered. Points hidden for longer than
+        # refind_wide_frames count too (scoring one place is cheap).
+        rows = np.flatnonzero(~pin2 & ~was & textured & ~back & (fitted > 0) & has_m & inside)
+        rows = rows[np.argsort(hidden_for[rows], kind="stable")[:MAX_SEARCH]]
+        rows = rows[self._may_come_back(st, t, k[rows], qt, labels, exact)]
+        back[rows] = _refind.at_place(c, self._align, fs, t, k[rows], qt, q, A_new[rows], pos[rows])
         # A hidden texture-poor point comes back unpinned only where its layer was fitted in this
         # frame: a layer carried on at constant velocity is a guess, not evidence of where it is.
         seen = inside & (pin2 | back | np.where(was, ~evidence, ~textured & ~evidence & (fitted > 0)))
@@ -254,6 +265,14 @@ class FlowLKTracker:
         st.vis[t, k] = seen
         st.last_seen[k[seen]] = t
         st.conf[t, k] = np.where(pin2, np.clip(m2.score, 0, 1), c.carried_conf) * seen
+
+    def _may_come_back(self, st: State, t: int, idx: np.ndarray, qt: np.ndarray, labels: np.ndarray,
+                       exact: set[int]) -> np.ndarray:
+        """(len(idx),) whether hidden points ``idx`` may come back by a partial match (their centre
+        or half window) in frame t: static points of a grid whose static map is exact there
+        (:func:`._looks.exact_grids`), or points enough of whose neighbours on their layer are pinned."""
+        sure = np.isin(qt[idx], list(exact)) & (labels[idx] == 0)
+        return sure | (_refind.surroundings_held(self.cfg, st, t, idx, labels) >= BACK_NEIGHBOURS)
 
     def _carry_lost(self, st: State, t: int, k: np.ndarray, m1: _patch.Match, rows: np.ndarray, fp: np.ndarray,
                     A_f: np.ndarray) -> None:
