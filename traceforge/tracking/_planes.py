@@ -53,7 +53,7 @@ def gradient(img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def stack(img: np.ndarray) -> np.ndarray:
     """(H, W, 3) float32: ``img`` and its :func:`gradient`, sampled together by the fit."""
-    return np.dstack([img.astype(np.float32), *gradient(img)])
+    return cv2.merge([img.astype(np.float32), *gradient(img)])
 
 
 class _Region:
@@ -78,7 +78,7 @@ class Planes:
         gx, gy = gradient(ref_blur)
         mag = np.hypot(gx, gy)
         plain = cv2.morphologyEx((mag < PLAIN).astype(np.uint8), cv2.MORPH_OPEN, np.ones((5, 5), np.uint8))
-        _, comp = cv2.connectedComponents(plain)
+        n_comp, comp, box, _ = cv2.connectedComponentsWithStats(plain)
         h, w = plain.shape
         idx = np.flatnonzero(mine)
         ui = np.clip(np.rint(q[idx, 0]).astype(int), 0, w - 1)
@@ -88,20 +88,29 @@ class Planes:
         kernel = np.ones((2 * MARGIN + 1, 2 * MARGIN + 1), np.uint8)
         ref = ref_blur.astype(np.float32)
         rim_px = RIM_STEPS * np.sqrt(h * w / max(len(idx), 1))  # the grid's spacing, about
+        pad = int(np.ceil(max(rim_px, MARGIN))) + 2
         for c in np.unique(at[at > 0]):
             points = idx[at == c]
             if len(points) < MIN_POINTS:
                 continue
-            band = cv2.dilate((comp == c).astype(np.uint8), kernel).astype(bool)
+            # Each region's images are cut to its box plus the rim's reach: whole-frame images per
+            # region were most of the set-up's time (fr1_rpy's first frame has 16 regions).
+            x0, y0, bw, bh = box[c, :4]
+            u0, v0 = max(x0 - pad, 0), max(y0 - pad, 0)
+            u1, v1 = min(x0 + bw + pad, w), min(y0 + bh + pad, h)
+            mask = (comp[v0:v1, u0:u1] == c).astype(np.uint8)
+            band = cv2.dilate(mask, kernel).astype(bool)
             v, u = np.nonzero(band)
             if len(u) < 3:
                 continue
             keep = slice(None, None, max(1, -(-len(u) // MAX_PIXELS)))
-            u, v = u[keep], v[keep]
-            away = cv2.distanceTransform((comp != c).astype(np.uint8), cv2.DIST_L2, 3)[vi, ui]
+            u, v = u[keep] + u0, v[keep] + v0
+            near_box = (ui >= u0) & (ui < u1) & (vi >= v0) & (vi < v1)
+            away = np.full(len(idx), np.inf, np.float32)
+            away[near_box] = cv2.distanceTransform(1 - mask, cv2.DIST_L2, 3)[vi[near_box] - v0, ui[near_box] - u0]
             rim = idx[(at != c) & (away <= rim_px)]
-            inner = cv2.erode((comp == c).astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-            edge = np.argwhere((comp == c) & ~inner)[:, ::-1].astype(np.float64)  # (u, v)
+            inner = cv2.erode(mask, np.ones((3, 3), np.uint8)).astype(bool)
+            edge = (np.argwhere(mask.astype(bool) & ~inner)[:, ::-1] + [u0, v0]).astype(np.float64)  # (u, v)
             near = np.argmin(((q[rim, None] - edge[None]) ** 2).sum(-1), axis=1)
             self.regions.append(_Region(np.c_[u, v].astype(np.float64), ref[v, u], points, rim, edge[near]))
 
