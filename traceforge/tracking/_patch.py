@@ -185,7 +185,8 @@ def align(ref: np.ndarray, ref_blur: np.ndarray, q: np.ndarray, A: np.ndarray, c
     per frame). ``half``: half window of the alignment and the scores; ``search``: how far the
     solution may move, pixels; ``levels``: LK's pyramid levels above full resolution. Points whose
     template has less texture than ``min_texture`` are not aligned (``ok`` False, scored at
-    ``pred``): LK has nothing to lock onto there. ``blur_below``: see :func:`score`. The scores of a
+    ``pred``): LK has nothing to lock onto there; with ``search`` 0 no point is aligned, all are
+    scored at ``pred``. ``blur_below``: see :func:`score`. The scores of a
     point whose solution lies more than ``search`` + 1 px outside the frame are junk: no place in
     the frame is within ``search`` of it, so its caller has no use for them."""
     return align_groups([Group(ref, ref_blur, q, A, pred)], cur, cur_blur, half, search, levels, min_texture,
@@ -212,6 +213,8 @@ def align_groups(groups: list[Group], cur: np.ndarray, cur_blur: np.ndarray, hal
         t_c = [mosaic(g.ref, g.q, half, a) for g, a in zip(groups, Ainv)]
     texture = [_texture(t, half)[:len(g.q)] for t, g in zip(t_c, groups)]
     run = [np.flatnonzero(x >= min_texture) for x in texture]
+    if search == 0:  # nothing may move: scored where predicted, LK not run
+        run = [i[:0] for i in run]
     if levels:
         lk = _LKMosaic([(g.ref, g.q[i], a[i]) for g, a, i in zip(groups, Ainv, run)], (H, W), half, levels)
         slots = [lk.first[j] + np.arange(len(i)) for j, i in enumerate(run)]

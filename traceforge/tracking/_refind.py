@@ -34,7 +34,7 @@ def at_place(c: TrackConfig, align, fs, t: int, idx: np.ndarray, qt: np.ndarray,
     """Per hidden point ``idx``: does its centre window, or one half of its window, match its
     reference at ``pos`` itself, where its model places it? Its alignment can slide off a right
     place when part of its window is still covered, or lies outside the frame."""
-    m = align(fs, t, idx, qt, q, A, pos, 0, 0)
+    m = align(fs, t, idx, qt, q, A, pos, 0, 0)  # a search of 0 px: scored there, not aligned
     back = m.score_centre >= c.ncc_centre_back
     rest = np.flatnonzero(~back)
     back[rest] = side_score(c, fs, t, idx[rest], qt, q, A[rest], pos[rest]) >= c.ncc_side_back
