@@ -18,6 +18,7 @@ from .io import discover
 from .io.errors import InputError
 from .pipeline import process_input
 from .schema import read_manifest
+from .shard import Shard
 from .store import VideoWriter, assign_ids, clean_partials
 
 log = logging.getLogger(__name__)
@@ -101,13 +102,17 @@ def _two_d_reason(manifest: dict) -> str | None:
     return f"2D ({n} triplet{'s' if n > 1 else ''}): {why}"
 
 
-def plan(paths: list[Path], out: Path, overwrite: bool) -> tuple[list[tuple[Path, str]], list[InputResult]]:
-    """Inputs to run, and those already complete (skipped)."""
+def plan(paths: list[Path], out: Path, overwrite: bool, shard: Shard | None = None
+         ) -> tuple[list[tuple[Path, str]], list[InputResult]]:
+    """Inputs to run, and those already complete (skipped); with ``shard``, only that shard's
+    (ids are assigned over every input first, so each shard sees the same ids)."""
     inputs = discover([Path(p) for p in paths])
     ids = assign_ids(inputs)
     todo, skipped = [], []
     for p in inputs:
         vid = ids[p]
+        if shard is not None and not shard.owns(vid):
+            continue
         m = read_manifest(out / vid)
         if not overwrite and m and m.get("status") == "done" and m.get("source") == str(p):
             skipped.append(InputResult(str(p), vid, "skipped", m.get("n_chunks", 0), m.get("n_3d", 0), m.get("n_2d", 0),
@@ -118,15 +123,16 @@ def plan(paths: list[Path], out: Path, overwrite: bool) -> tuple[list[tuple[Path
 
 
 def run_batch(paths: list[Path], out: Path, cfg: Config, jobs: int = 1, overwrite: bool = False,
-              on_event: Callable[[dict], None] | None = None) -> list[InputResult]:
-    """Process every input under ``paths`` into ``out``; returns one result per input, in order."""
+              on_event: Callable[[dict], None] | None = None, shard: Shard | None = None) -> list[InputResult]:
+    """Process every input under ``paths`` (of ``shard`` only, when given) into ``out``; returns one
+    result per input, in order."""
     preflight(cfg)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    n = clean_partials(out)
+    n = clean_partials(out, shard.owns if shard is not None else None)
     if n:
         log.info("removed %d unfinished output folder(s) from an earlier run", n)
-    todo, skipped = plan(paths, out, overwrite)
+    todo, skipped = plan(paths, out, overwrite, shard)
     if on_event:
         on_event({"event": "plan", "todo": len(todo), "skipped": len(skipped)})
     results: list[InputResult] = list(skipped)

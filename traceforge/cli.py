@@ -50,6 +50,14 @@ def cmd_process(args: argparse.Namespace) -> int:
         cfg.depth_topic = args.depth_topic
     if args.previews:
         cfg.output.previews = True
+    shard = None
+    if args.shard:
+        from .shard import parse_shard
+
+        try:
+            shard = parse_shard(args.shard)
+        except ValueError as e:
+            raise SystemExit(f"traceforge process: {e}") from None
     preflight(cfg)  # a set-up error is one line before any progress display (main() prints it)
     console, prog = _progress_ui()
     state = {"chunks": 0, "triplets": 0, "3d": 0}
@@ -72,8 +80,9 @@ def cmd_process(args: argparse.Namespace) -> int:
                 prog.advance(videos)
                 prog.update(videos, info=f"{r['video_id']}: {r['status']}")
 
-        results = run_batch(args.paths, args.out, cfg, jobs=args.jobs, overwrite=args.overwrite, on_event=on_event)
-    table = Table(title=f"traceforge process -> {args.out}")
+        results = run_batch(args.paths, args.out, cfg, jobs=args.jobs, overwrite=args.overwrite, on_event=on_event,
+                            shard=shard)
+    table = Table(title=f"traceforge process -> {args.out}" + (f" (shard {shard})" if shard else ""))
     for col in ("input", "status", "chunks", "triplets", "3D", "2D", "reason"):
         table.add_column(col, overflow="fold")
     for r in results:
@@ -88,7 +97,7 @@ def cmd_process(args: argparse.Namespace) -> int:
     out.print(table)
     failed = [r for r in results if not r.ok]
     out.print(f"{len(results) - len(failed)} of {len(results)} inputs complete, {len(failed)} failed")
-    return 1 if failed or not results else 0
+    return 1 if failed or not (results or shard) else 0  # a shard may hold none of the inputs
 
 
 def cmd_backends(args: argparse.Namespace) -> int:
@@ -141,6 +150,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="a triplet every N frames of each chunk (default 5); 0 = one triplet per chunk")
     pr.add_argument("--jobs", type=int, default=1, help="inputs processed in parallel (processes)")
     pr.add_argument("--overwrite", action="store_true", help="redo inputs that are already complete")
+    pr.add_argument("--shard", metavar="I/N", help="only the I-th (0-based) of N stable shards of the inputs, "
+                                                   "by a hash of the video id (job arrays: --shard $SLURM_ARRAY_TASK_ID/N)")
     pr.add_argument("--color-topic", help="MCAP colour topic (default: detected)")
     pr.add_argument("--depth-topic", help="MCAP depth topic (default: detected)")
     pr.add_argument("--previews", action="store_true", help="write per-chunk previews (overlay mp4/GIF, 3D trace PNG)")

@@ -14,7 +14,7 @@ import os
 import shutil
 import uuid
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import cv2
 import numpy as np
@@ -200,13 +200,16 @@ def _source_extra(info: SourceInfo, names_only: bool) -> dict[str, Any]:
     return extra
 
 
-def clean_partials(out_root: Path) -> int:
-    """Remove staging folders a killed run left behind; returns how many."""
+def clean_partials(out_root: Path, owns: Callable[[str], bool] | None = None) -> int:
+    """Remove staging folders a killed run left behind; returns how many. ``owns(video_id)``: only
+    those of the ids it accepts (a shard must not remove the live staging of a shard running beside it)."""
     d = Path(out_root) / PARTIAL
     if not d.is_dir():
         return 0
     n = 0
     for p in d.iterdir():
+        if owns is not None and not owns(p.name.split(".", 1)[0]):  # "<video_id>.<token>": ids have no dot
+            continue
         shutil.rmtree(p, ignore_errors=True)
         n += 1
     return n
