@@ -30,7 +30,9 @@ def trace_errors(seq, folder: Path, key: str) -> dict:
     from traceforge import geometry as geo
 
     meta = json.loads((folder / f"{key}.json").read_text())
-    raw = dict(np.load(folder / f"{key}.raw.npz"))
+    from traceforge.rawfile import read_raw
+
+    raw = read_raw(folder, key, meta)
     a, b = meta["frames"]
     K = np.array(meta["K"])
     W, H = meta["image_size"]

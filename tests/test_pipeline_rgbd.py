@@ -10,6 +10,7 @@ import pytest
 from traceforge import geometry as geo
 from traceforge.config import Config
 from traceforge.pipeline import process_input
+from traceforge.rawfile import read_raw
 from traceforge.synthetic.writers import write_mcap, write_tum
 
 from scenetools import chunk_files, trace_errors, triplet_files
@@ -97,11 +98,11 @@ def test_stored_files_follow_the_contract(rgbd_scene, tmp_path):
     folder = out / "s"
     names = sorted(p.name for p in folder.iterdir())
     for key in triplet_files(out, "s"):
-        for ext in ("rgb.jpg", "depth.png", "trace.npy", "valid.npy", "raw.npz", "json"):
+        for ext in ("rgb.jpg", "depth.png", "trace.npy", "valid.npy", "json"):
             assert f"{key}.{ext}" in names
     # chunk extras are fields of the chunk's first triplet: every file's key is a triplet key
     for k in ("0000-000000", "0001-000024"):
-        for ext in ("start.jpg", "mid.jpg", "end.jpg"):
+        for ext in ("start.jpg", "mid.jpg", "end.jpg", "chunk_raw.npz"):
             assert f"s-{k}.{ext}" in names
     keys = {n.split(".")[0] for n in names if n != "manifest.json"}
     assert keys == set(triplet_files(out, "s"))
@@ -109,20 +110,21 @@ def test_stored_files_follow_the_contract(rgbd_scene, tmp_path):
     depth = cv2.imread(str(folder / "s-0001-000029.depth.png"), cv2.IMREAD_UNCHANGED)
     assert depth.dtype == np.uint16 and depth.shape == seq.depth.shape[1:]
     assert np.abs(depth / 1000.0 - seq.depth[29]).max() <= 0.0006  # millimetres, rounded: frame 29's own
-    raw = np.load(folder / "s-0001-000029.raw.npz")
+    meta = json.loads((folder / "s-0001-000029.json").read_text())
+    assert meta["raw"] == {"file": "s-0001-000024.chunk_raw.npz", "rows": [24, 43], "rows_3d": [24, 43]}
+    raw = read_raw(folder, "s-0001-000029", meta)
     T = 19
     assert raw["frames"].tolist() == list(range(29, 48))
     assert raw["uv"].shape == (T, 400, 2) and raw["vis"].shape == (T, 400) and raw["uvz_ref"].shape == (T, 400, 3)
     assert np.allclose(raw["cam_from_ref"][0], np.eye(4), atol=1e-9)
-    meta = json.loads((folder / "s-0001-000029.json").read_text())
     for field in ("video_id", "source", "chunk", "query", "frames", "ref_frame", "chunk_frames", "fps", "image_size",
                   "K", "mode", "scale", "depth", "pose", "tracker", "grid", "steps", "retime", "instructions",
                   "quality", "reason", "version", "contract"):
         assert field in meta
     assert meta["frames"] == [29, 48] and meta["ref_frame"] == 29 and meta["grid"] == [20, 20]
-    assert meta["chunk"] == 1 and meta["chunk_frames"] == [24, 48] and meta["query"] == 1 and meta["contract"] == 2
+    assert meta["chunk"] == 1 and meta["chunk_frames"] == [24, 48] and meta["query"] == 1 and meta["contract"] == 3
     manifest = json.loads((folder / "manifest.json").read_text())
-    assert manifest["status"] == "done" and manifest["config"]["chunk"]["window"] == 24 and manifest["contract"] == 2
+    assert manifest["status"] == "done" and manifest["config"]["chunk"]["window"] == 24 and manifest["contract"] == 3
     assert manifest["chunks"][1] == {"chunk": 1, "frames": [24, 48], "mode": "3d", "reason": None,
                                      "triplets": [f"s-0001-{f:06d}" for f in (24, 29, 34, 39)]}
 

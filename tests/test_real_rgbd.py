@@ -21,6 +21,7 @@ from traceforge.config import Config
 from traceforge.io import open_source
 from traceforge.io.tum import read_tum_groundtruth, tum_frame_timestamps
 from traceforge.pipeline import process_input
+from traceforge.rawfile import read_raw
 
 pytestmark = pytest.mark.real
 # The depth audit of each triplet samples every 4th pixel of every 4th row of the probed frame:
@@ -64,7 +65,7 @@ def test_redkitchen_chunks_are_metric_3d_with_accurate_poses(shared_data, tmp_pa
     for c in m["triplets"]:  # every triplet, against the ground truth from its own reference frame
         meta = json.loads((out / "redkitchen" / f"{c['key']}.json").read_text())
         assert meta["mode"] == "3d" and meta["scale"] == "metric", meta["reason"]
-        raw = np.load(out / "redkitchen" / f"{c['key']}.raw.npz")
+        raw = read_raw(out / "redkitchen", c["key"], meta)
         frames = raw["frames"]
         w2c = geo.invert(gt_c2w[np.searchsorted(gt_ts, frame_ts[frames])])
         gt_depth_cam = w2c @ np.linalg.inv(w2c[0])  # cam_from_ref of the depth camera

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from . import geometry as geo
+from .rawfile import read_raw
 
 
 @dataclass
@@ -69,7 +70,7 @@ def score_chunks(out_dir: Path, gt_world_from_cam: np.ndarray) -> list[ChunkScor
     for c in manifest["chunks"]:
         key = c["triplets"][0]
         meta = json.loads((out_dir / f"{key}.json").read_text())
-        raw = np.load(out_dir / f"{key}.raw.npz")
+        raw = read_raw(out_dir, key, meta)
         frames = raw["frames"]
         cam_from_world = geo.invert(gt_world_from_cam[frames])
         gt = cam_from_world @ geo.invert(cam_from_world[0])

@@ -1,4 +1,4 @@
-"""The storage contract in code: names, keys and typed models of what is written (version 2).
+"""The storage contract in code: names, keys and typed models of what is written (version 3).
 
 Light on purpose: it imports neither numpy nor cv2, so the API process validates with the same models
 the pipeline writes through. See README.md's "Storage contract" section. The job options a service
@@ -16,11 +16,16 @@ from typing import Annotated, Any, Literal, Optional
 
 from pydantic import BaseModel, ConfigDict, Field, Strict, StrictInt, StrictStr, field_validator, model_validator
 
-CONTRACT_VERSION = 2
+# 3: a chunk's raw arrays are stored once, in its first triplet's chunk_raw.npz, and each triplet's
+# JSON says where its rows are (``raw``); 2 had a raw.npz per triplet (still read: traceforge.rawfile).
+CONTRACT_VERSION = 3
 MANIFEST = "manifest.json"
 MAX_ID_LEN = 64
 # Every triplet has these files (depth.png only where there is depth).
-TRIPLET_FILES = ("rgb.jpg", "trace.npy", "valid.npy", "raw.npz", "json")
+TRIPLET_FILES = ("rgb.jpg", "trace.npy", "valid.npy", "json")
+# The first triplet of every chunk also has these (the chunk's, shared by its triplets).
+CHUNK_RAW = "chunk_raw.npz"
+CHUNK_FILES = (CHUNK_RAW,)
 # Chunk-level extras (start.jpg, mid.jpg, end.jpg, previews) are fields of the chunk's first triplet,
 # so a WebDataset reader groups them with it and they never form a sample of their own.
 
@@ -59,6 +64,18 @@ class DepthInfo(_Open):
     unit: Literal["mm"] = "mm"
 
 
+Rows = Annotated[list[Annotated[int, Field(ge=0)]], Field(min_length=2, max_length=2)]
+
+
+class RawSlice(BaseModel):
+    """Where a triplet's raw arrays are (contract v3): rows ``[a, b)`` of ``file`` (in the video's folder),
+    and ``rows_3d`` of its ``uvz_ref``/``cam_from_ref`` (None: the 2D ones, rebuilt from uv and vis)."""
+
+    file: str = Field(pattern=r"^[A-Za-z0-9_-]+(\.[A-Za-z0-9_]+)+$")
+    rows: Rows
+    rows_3d: Optional[Rows] = None
+
+
 class TripletMeta(_Open):
     """``<key>.json`` of one triplet."""
 
@@ -85,6 +102,7 @@ class TripletMeta(_Open):
     reason: Optional[str] = None
     version: str
     contract: int = CONTRACT_VERSION
+    raw: Optional[RawSlice] = Field(None, description="contract v3; v2 had <key>.raw.npz")
 
 
 class TripletEntry(BaseModel):

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from traceforge.export.cli import main as export_main
+from traceforge.rawfile import read_raw
 
 from exporttools import K, SPEC, T, write_known_out
 
@@ -85,7 +86,7 @@ def test_one_trace_coordinates(recording):
     np.testing.assert_allclose(np.asarray(last[0]), xyz[0], atol=1e-5)
     np.testing.assert_allclose(np.asarray(last[5]), xyz[5], atol=1e-5)
     tracks = rows[f"{p}/camera/image/tracks"]
-    raw = np.load(folder / f"{key}.raw.npz")
+    raw = read_raw(folder, key, json.loads((folder / f"{key}.json").read_text()))
     np.testing.assert_allclose(np.asarray(tracks[3]["Points2D:positions"]), raw["uv"][3][raw["vis"][3]], atol=1e-4)
 
 

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from traceforge.pipeline import process_input
+from traceforge.rawfile import read_raw
 from traceforge.synthetic.writers import write_tum, write_video
 
 from scenetools import fixed_config
@@ -34,7 +35,7 @@ def outputs(rgbd_scene, tmp_path_factory):
 
 def _load(folder, key):
     meta = json.loads((folder / f"{key}.json").read_text())
-    raw = dict(np.load(folder / f"{key}.raw.npz"))
+    raw = read_raw(folder, key, meta)
     return meta, raw
 
 

@@ -136,7 +136,7 @@ def check_archive(data: bytes, video_id: str) -> dict:
         assert names[-1] == f"{video_id}/manifest.json", names[-3:]
         manifest = json.loads(tar.extractfile(names[-1]).read())
         assert manifest["status"] == "done" and manifest["n_chunks"] == len(manifest["chunks"]) > 0
-        assert manifest["contract"] == 2 and manifest["n_triplets"] == len(manifest["triplets"])
+        assert manifest["contract"] == 3 and manifest["n_triplets"] == len(manifest["triplets"])
         keys = [f"{video_id}/{t['key']}" for t in manifest["triplets"]]
         assert keys == [f"{video_id}/{k}" for c in manifest["chunks"] for k in c["triplets"]]
         # WebDataset: a sample's files are contiguous and share the prefix before the first dot.
@@ -150,8 +150,10 @@ def check_archive(data: bytes, video_id: str) -> dict:
         assert seen == keys  # one sample per triplet, and no other sample
         assert len(names) == len(set(names)), "duplicate members"
         for k in keys:
-            for field in ("rgb.jpg", "trace.npy", "valid.npy", "raw.npz", "json"):
+            for field in ("rgb.jpg", "trace.npy", "valid.npy", "json"):
                 assert f"{k}.{field}" in names, f"{k}.{field} missing"
+        for c in manifest["chunks"]:  # contract v3: a chunk's raw arrays once, on its first triplet
+            assert f"{video_id}/{c['triplets'][0]}.chunk_raw.npz" in names
             trace = np.load(BytesIO(tar.extractfile(f"{k}.trace.npy").read()))
             meta = json.loads(tar.extractfile(f"{k}.json").read())
             assert trace.ndim == 3 and trace.shape[1] == meta["steps"] and np.isfinite(trace).any()

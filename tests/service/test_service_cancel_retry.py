@@ -56,7 +56,7 @@ def test_cancel_then_retry_never_publishes_a_torn_archive(busy_server, clips):
                 names = set(tar.getnames())
             for k, chunk in enumerate(manifest["chunks"]):
                 chunk = dict(chunk, key=chunk["triplets"][0])  # the chunk route serves its first triplet
-                for field in ("rgb.jpg", "trace.npy", "valid.npy", "raw.npz", "json"):
+                for field in ("rgb.jpg", "trace.npy", "valid.npy", "chunk_raw.npz", "json"):
                     assert f"{done['video_id']}/{chunk['key']}.{field}" in names
                 assert c.get(f"/v1/jobs/{job_id}/chunks/{k}/trace.npy").status_code == 200
             events = c.get(f"/v1/jobs/{job_id}/events").json()["events"]

@@ -26,6 +26,7 @@ from typing import Iterator
 
 import numpy as np
 
+from ..rawfile import read_raw
 from ..schema import TripletMeta, read_manifest
 
 log = logging.getLogger(__name__)
@@ -117,9 +118,9 @@ def arc_length(trace: np.ndarray, valid: np.ndarray, mode: str, K) -> float:
 
 def triplet_stats(folder: Path, key: str, meta: dict) -> dict:
     """The measures of the module docstring, read from the triplet's files."""
-    raw = np.load(folder / f"{key}.raw.npz")
+    raw = read_raw(folder, key, meta)
     vis = np.asarray(raw["vis"], bool)
-    conf = np.asarray(raw["conf"], np.float64) if "conf" in raw.files else vis.astype(np.float64)
+    conf = np.asarray(raw["conf"], np.float64) if "conf" in raw else vis.astype(np.float64)
     trace = np.load(folder / f"{key}.trace.npy")
     valid = np.load(folder / f"{key}.valid.npy")
     fill = (meta.get("quality") or {}).get("depth_fill_ref")
@@ -130,7 +131,8 @@ def triplet_stats(folder: Path, key: str, meta: dict) -> dict:
 
 
 def video_folders(out_root: Path) -> list[Path]:
-    """The done ``OUT/<video_id>`` folders (contract v2), sorted; ``out_root`` may itself be one."""
+    """The done ``OUT/<video_id>`` folders (contract v2 or v3: both list ``triplets``), sorted;
+    ``out_root`` may itself be one."""
     out_root = Path(out_root)
     cands = [out_root] if (out_root / "manifest.json").exists() else sorted(
         p for p in out_root.iterdir() if p.is_dir() and not p.name.startswith("."))
@@ -140,7 +142,7 @@ def video_folders(out_root: Path) -> list[Path]:
         if m is None or m.get("status") != "done":
             continue
         if "triplets" not in m:
-            raise ValueError(f"{p}: not a storage-contract v2 output (re-run `traceforge process`)")
+            raise ValueError(f"{p}: not a storage-contract v2/v3 output (re-run `traceforge process`)")
         done.append(p)
     return done
 

@@ -123,7 +123,7 @@ def export_foxglove(folder: Path | str, out: Path | str, point_stride: int = 2, 
     folder = Path(folder)
     manifest = read_manifest(folder) or {}
     if manifest.get("status") == "done" and "triplets" not in manifest:
-        raise ValueError(f"{folder}: not a storage-contract v2 output (re-run `traceforge process`)")
+        raise ValueError(f"{folder}: not a storage-contract v2/v3 output (re-run `traceforge process`)")
     if manifest.get("status") != "done":
         raise ValueError(f"{folder}: not a completed output (status {manifest.get('status')!r})")
     out = Path(out)

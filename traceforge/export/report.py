@@ -111,7 +111,9 @@ def collect(out_root: Path | str, filters: Filters | None = None,
             "_picture": str(t.folder / f"{first}.{extras[0]}") if extras else None, "_rgb": str(t.path("rgb.jpg")),
             "_trace": str(t.path("trace.npy")),
             "stats": {k: (None if v is None else round(v, 4)) for k, v in t.stats.items()},
-            "links": {f: link(vid, t.key, f) for f in ("rgb.jpg", "trace.npy", "valid.npy", "raw.npz", "json")}
+            "links": {f: link(vid, t.key, f) for f in ("rgb.jpg", "trace.npy", "valid.npy", "json")}
+                     | ({"raw": link(vid, *t.meta["raw"]["file"].split(".", 1))} if t.meta.get("raw")
+                        else {"raw.npz": link(vid, t.key, "raw.npz")})
                      | {f"chunk {f}": link(vid, first, f) for f in extras}})
     return {
         "videos": {"total": len(manifests), "done": len(done), "failed": len(manifests) - len(done)},

@@ -28,6 +28,7 @@ import cv2
 import numpy as np
 
 from ..preview import trace_xyz
+from ..rawfile import read_raw
 from .filters import Filters, iter_triplets
 from .foxglove import _turbo_rgba, step_times_ns
 
@@ -73,7 +74,7 @@ def _log_trace(rec, rr, t, path: str) -> int:
 
 
 def _log_tracks(rec, rr, t, path: str) -> int:
-    raw = np.load(t.path("raw.npz"))
+    raw = read_raw(t.folder, t.key, t.meta)
     fps = float(t.meta["fps"])
     for frame, uv, vis in zip(raw["frames"], raw["uv"], raw["vis"]):
         rec.reset_time()

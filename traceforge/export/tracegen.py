@@ -122,7 +122,7 @@ def export_episode(folder: Path, dest: Path, include_2d: bool = False, gaps: str
     folder, dest = Path(folder), Path(dest)
     manifest = read_manifest(folder)
     if manifest is None or "triplets" not in manifest:
-        raise ValueError(f"{folder}: no storage-contract v2 manifest (re-run `traceforge process`)")
+        raise ValueError(f"{folder}: no storage-contract v2/v3 manifest (re-run `traceforge process`)")
     written, skipped = [], []
     instructions = None
     for entry in manifest["triplets"]:
