@@ -10,6 +10,7 @@ from pydantic import ValidationError
 
 # The models live in the contract's light module; re-exported here for the API's callers.
 from traceforge.schema_options import DepthCamera, Intrinsics, JobOptions, Segment  # noqa: F401
+from traceforge.workers.text import CONTROL_RE
 
 
 class OptionsError(ValueError):
@@ -39,6 +40,26 @@ def _depth_over(data: Any, limit: int) -> bool:
     return False
 
 
+def _control_character(data: Any) -> tuple[list, str] | None:
+    """The location and character of the first control character in a string (or key) of ``data``.
+
+    Such a character is never meaningful in a topic, a backend name or an instruction, and it follows
+    the value into error messages and the store (PostgreSQL refuses NUL)."""
+    stack: list[tuple[Any, list]] = [(data, [])]
+    while stack:
+        node, loc = stack.pop()
+        if isinstance(node, str):
+            m = CONTROL_RE.search(node)
+            if m:
+                return loc, m.group()
+        elif isinstance(node, dict):
+            stack.extend((k, [*loc, k]) for k in node)
+            stack.extend((v, [*loc, k]) for k, v in node.items())
+        elif isinstance(node, list):
+            stack.extend((v, [*loc, i]) for i, v in enumerate(node))
+    return None
+
+
 def parse_options(raw: bytes | None) -> JobOptions:
     """Parse the ``options`` field (JSON object); raises :class:`OptionsError`."""
     if raw is None or not raw.strip():
@@ -55,6 +76,11 @@ def parse_options(raw: bytes | None) -> JobOptions:
                              "type": "too_deep"}])
     if not isinstance(data, dict):
         raise OptionsError([{"loc": ["options"], "msg": "must be a JSON object", "type": "object_type"}])
+    bad = _control_character(data)
+    if bad is not None:
+        loc, ch = bad
+        raise OptionsError([{"loc": ["options", *loc], "msg": f"contains the control character U+{ord(ch):04X}; "
+                             "options' text must be printable", "type": "control_character"}])
     try:
         return JobOptions.model_validate(data)
     except ValidationError as e:

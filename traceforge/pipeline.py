@@ -192,7 +192,8 @@ def process_input(
                 progress({"event": "chunk", "video_id": video_id, "chunk": n_chunks, "mode": results[0].mode,
                           "triplets": len(results), "n_3d": sum(r.mode == "3d" for r in results),
                           "frames": [clip.chunk.start, clip.chunk.end], "n_frames": info.n_frames})
-        note = _check_outcome(path, info, n_chunks, saw_depth, max(decoded[0], first[0]), chunking["method"])
+        note = _check_outcome(path, info, n_chunks, saw_depth, max(decoded[0], first[0]), chunking["method"],
+                              cfg.chunk.min_frames)
         return writer.publish_video(
             info, str(path) if source_name is None else source_name, note, chunking, timer.seconds,
             time.perf_counter() - t_start, to_dict(cfg) if saved_config is None else saved_config,
@@ -235,7 +236,7 @@ def _timed(frames, timer: StageTimer | None, count: list[int], should_cancel: Ca
 
 
 def _check_outcome(path: Path, info: SourceInfo, n_chunks: int, saw_depth: bool, n_decoded: int,
-                   method: str = "fixed") -> str | None:
+                   method: str = "fixed", min_frames: int = 2) -> str | None:
     """Raise for inputs that gave nothing usable; return a note for a complete input without chunks.
 
     A readable video in which nothing moves is a result, not a failure: it is ``done`` with no
@@ -249,8 +250,12 @@ def _check_outcome(path: Path, info: SourceInfo, n_chunks: int, saw_depth: bool,
         if method == "events" and n_decoded >= 2:
             return (f"no motion events found in {n_decoded} frames (camera motion alone does not make an event); "
                     "give segments in a sidecar, or --chunking fixed (chunk.method=\"fixed\") for fixed windows" + tail)
-        raise InputError(path, f"too short to make a chunk ({n_decoded} frame{'s' if n_decoded != 1 else ''} "
-                         f"decoded, a chunk needs at least 2)" + tail)
+        frames = f"{n_decoded} frame{'s' if n_decoded != 1 else ''}"
+        if n_decoded >= max(min_frames, 2):  # frames enough, but no chunk was made of them
+            raise InputError(path, f"no chunk could be made of its {frames} ({method} chunking: segments outside "
+                                   f"the decoded frames, or each shorter than chunk.min_frames={min_frames})" + tail)
+        raise InputError(path, f"too short to make a chunk ({frames} decoded, a chunk needs at least "
+                               f"{max(min_frames, 2)}: chunk.min_frames)" + tail)
     if info.has_depth and not saw_depth:
         raise InputError(path, "the depth stream has no valid pixel (all zeros)")
     return None

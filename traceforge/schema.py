@@ -149,6 +149,9 @@ Num = Annotated[float, Strict(), Field(allow_inf_nan=False)]
 Matrix3 = Annotated[list[Annotated[list[Num], Field(min_length=3, max_length=3)]], Field(min_length=3, max_length=3)]
 Matrix4 = Annotated[list[Annotated[list[Num], Field(min_length=4, max_length=4)]], Field(min_length=4, max_length=4)]
 DIST_LENGTHS = (4, 5, 8, 12, 14)  # OpenCV's distortion models
+# A realistic frame rate: a tiny one overflows frame durations downstream (the GIF preview's), a huge one is a typo.
+FPS_MIN, FPS_MAX = 0.1, 1000.0
+Fps = Annotated[Num, Field(ge=FPS_MIN, le=FPS_MAX)]
 
 
 class FieldProblem(ValueError):
@@ -246,7 +249,7 @@ class SidecarFile(IntrinsicsFields):
 
     model_config = ConfigDict(extra="allow")
 
-    fps: Optional[Annotated[Num, Field(gt=0)]] = None
+    fps: Optional[Fps] = None
     depth_K: Optional[Matrix3] = None
     color_from_depth: Optional[Matrix4] = None
     instruction: Optional[StrictStr] = None

@@ -14,7 +14,7 @@ from typing import Any
 
 from pydantic import AliasChoices, BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from .schema import Matrix3, Matrix4, Segment, check_depth_camera, IntrinsicsFields
+from .schema import Fps, Matrix3, Matrix4, Segment, check_depth_camera, IntrinsicsFields
 
 _NAME = r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}$"
 
@@ -54,7 +54,7 @@ class JobOptions(_Strict):
     tracker: str | None = Field(None, pattern=_NAME, description="tracker backend (default: auto)")
     intrinsics: Intrinsics | None = None
     depth_camera: DepthCamera | None = None
-    fps: float | None = Field(None, gt=0, le=10_000, description="frame rate override")
+    fps: Fps | None = Field(None, description="frame rate override, 0.1 to 1000 (a number, not a string)")
     segments: list[Segment] | None = Field(None, max_length=100_000)
     instruction: str | None = Field(None, max_length=10_000, description="video-level instruction text",
                                     validation_alias=AliasChoices("instruction", "instructions"))

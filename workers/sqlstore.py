@@ -20,6 +20,7 @@ from .jobs import (CANCELED, FAILED, QUEUED, RUNNING, STATUSES, SUCCEEDED, Idemp
                    JobStore, NewJob, StateError, WorkerInfo)
 from .schema import api_tokens, counters, job_events, jobs
 from .sqlbase import SqlBase, all_rows, one
+from .text import printable
 
 log = logging.getLogger(__name__)
 
@@ -131,7 +132,7 @@ class SqlJobStore(SqlBase, JobStore):
 
     def _event(self, conn: Connection, job_id: str, attempt: int, kind: str, detail: str | None) -> None:
         conn.execute(job_events.insert().values(job_id=job_id, at=self.now, attempt=attempt, kind=kind,
-                                                detail=detail))
+                                                detail=printable(detail)))
 
     # -- workers --
     def _runnable(self):
@@ -213,6 +214,7 @@ class SqlJobStore(SqlBase, JobStore):
         return True
 
     def fail(self, job_id: str, token: str, error: str, retry: bool, backoff_s: float) -> str | None:
+        error = printable(error)  # a job's text may carry a NUL, which PostgreSQL refuses
         with self._tx() as conn:
             row = self._locked_own(conn, job_id, token)
             if row is None:

@@ -195,7 +195,13 @@ class Worker:
         else:
             log.exception("job %s attempt %d failed", job.id, job.attempts)
         backoff = min(self.s.backoff_max_s, self.s.backoff_s * 2 ** max(0, job.attempts - 1))
-        status = self.store.fail(job.id, token, reason, retry=not permanent, backoff_s=backoff * random.uniform(0.9, 1.1))
+        try:
+            status = self.store.fail(job.id, token, reason, retry=not permanent,
+                                     backoff_s=backoff * random.uniform(0.9, 1.1))
+        except Exception:  # noqa: BLE001 - a failed write must not end the worker (and every job after it)
+            # The lease then expires and the job is re-queued (or failed on its last attempt).
+            log.exception("job %s attempt %d: its failure could not be recorded", job.id, job.attempts)
+            return "lost"
         return status or "lost"
 
     def _clean_up(self, job: Job, paths: JobPaths, work: Path, outcome: str) -> None:

@@ -72,3 +72,18 @@ def test_options_and_sidecar_files_follow_one_rule(tmp_path, intrinsics, key):
     path.write_text(json.dumps(intrinsics))
     with pytest.raises(InputError, match=rf"rec\.json: sidecar field '{key}' "):
         parse_sidecar(path)
+
+
+@pytest.mark.parametrize("fps", [1e-300, 0.05, 1000.5, 1e9, True, "30"])
+def test_fps_bounds_are_the_same_for_options_and_sidecars(tmp_path, fps):
+    """A frame rate outside 0.1-1000 (or not a number) is refused by both: a tiny one used to pass, then
+    overflow the GIF preview's frame duration and be retried as a transient error."""
+    with pytest.raises(ValidationError, match="fps"):
+        JobOptions.model_validate({"fps": fps})
+    path = tmp_path / "rec.json"
+    path.write_text(json.dumps({"fps": fps}))
+    with pytest.raises(InputError, match=r"rec\.json: sidecar field 'fps' "):
+        parse_sidecar(path)
+    for ok in (0.1, 29.97, 1000):
+        path.write_text(json.dumps({"fps": ok}))
+        assert parse_sidecar(path).fps == ok == JobOptions.model_validate({"fps": ok}).fps

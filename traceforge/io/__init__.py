@@ -24,6 +24,9 @@ from traceforge.io.sidecar import apply_sidecar, find_sidecar, parse_sidecar
 
 log = logging.getLogger(__name__)
 
+MIN_FRAME_SIDE = 16
+"""Smaller frames cannot be tracked; they are refused at open, as bad input (never retried)."""
+
 __all__ = ["InputError", "Reader", "Source", "detect_kind", "discover", "open_source", "readers"]
 
 
@@ -53,6 +56,9 @@ def open_source(path: Path, color_topic: str | None = None,
     kind = reader.kind
     src = reader.open(path, color_topic=color_topic, depth_topic=depth_topic)
     try:
+        w, h = src.info.width, src.info.height
+        if 0 < w < MIN_FRAME_SIDE or 0 < h < MIN_FRAME_SIDE:  # the tracker's windows and pyramids need room
+            raise InputError(path, f"frame too small ({w}x{h}; needs at least {MIN_FRAME_SIDE}x{MIN_FRAME_SIDE})")
         sc_path = find_sidecar(path)
         if sc_path is not None:
             apply_sidecar(src.info, parse_sidecar(sc_path))

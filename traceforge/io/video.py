@@ -53,13 +53,24 @@ def open_video(path: Path) -> BaseSource:
     return AvVideoSource(path)
 
 
-def _short_failure(source: BaseSource, n: int, err: str) -> None:
-    """Record that decoding stopped before the end, after ``n`` good frames."""
+CONTAINER_SLACK = 2
+"""Frames a container may list beyond those that decode without anything being lost: with B-frames,
+containers often count one or two frames the decoder never outputs."""
+
+
+def _short_failure(source: BaseSource, n: int, err: str, listed: bool = False) -> None:
+    """Record that decoding stopped before the end, after ``n`` good frames; ``listed``: only fewer
+    frames than the container lists (no decoder error)."""
     if n == 0:
         raise InputError(source.info.path, f"no frame could be decoded ({err})")
-    msg = f"decoding stopped after {n} frames: {err}"
-    source.info.extra["decode_error"] = msg
     source.info.extra["n_decoded"] = n
+    if listed and source.info.n_frames - n <= CONTAINER_SLACK:
+        log.debug("%s: decoded %d of the %d frames the container lists", source.info.path, n, source.info.n_frames)
+        return
+    msg = f"decoding stopped after {n} frames: {err}"
+    if source.info.extra.get("decode_error") == msg:  # a later pass over the same file: said already
+        return
+    source.info.extra["decode_error"] = msg
     log.warning("%s: %s; keeping the %d good frames", source.info.path, msg, n)
 
 
@@ -118,7 +129,7 @@ class AvVideoSource(BaseSource):
             raise InputError(self.info.path, "no frame could be decoded (file truncated?)")
         if self.info.n_frames and n < self.info.n_frames:
             _short_failure(self, n, f"the container lists {self.info.n_frames} frames "
-                                    "(file truncated?)")
+                                    "(file truncated?)", listed=True)
 
     def close(self) -> None:
         for c in self._open:
@@ -171,7 +182,7 @@ class CvVideoSource(BaseSource):
             raise InputError(self.info.path, "no frame could be decoded (file truncated?)")
         if self.info.n_frames and n < self.info.n_frames:
             _short_failure(self, n, f"the container lists {self.info.n_frames} frames "
-                                    "(file truncated?)")
+                                    "(file truncated?)", listed=True)
 
 
 register(Reader("video", detect, lambda p, **_: open_video(p), order=30, file_exts=VIDEO_EXTS,
