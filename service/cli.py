@@ -17,7 +17,7 @@ from traceforge.env import env_value
 from traceforge.workers.jobs import DEFAULT_MAX_ATTEMPTS
 from traceforge.workers.settings import _env_int, add_worker_arguments, settings_from_args
 
-from .settings import DEFAULT_MAX_UPLOAD_MB, DEFAULT_UPLOAD_IDLE_S
+from .settings import DEFAULT_HEADER_TIMEOUT_S, DEFAULT_LIMIT_CONCURRENCY, DEFAULT_MAX_UPLOAD_MB, DEFAULT_UPLOAD_IDLE_S
 
 log = logging.getLogger(__name__)
 
@@ -29,6 +29,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     from traceforge.workers.supervisor import LocalWorkers
 
     from .app import create_app
+    from .header_timeout import header_timeout_protocol
     from .settings import ServiceSettings
 
     settings = ServiceSettings.from_env(args.data, args.db, max_upload_bytes=int(args.max_upload_mb * 2**20),
@@ -45,8 +46,12 @@ def cmd_serve(args: argparse.Namespace) -> int:
                 workers.stop_restarting()
             super().handle_exit(sig, frame)  # type: ignore[arg-type]
 
+    # Slow or silent clients are cut off (header deadline) and the number of connections is capped
+    # (beyond it uvicorn answers 503), so they cannot exhaust the process's file descriptors.
     config = uvicorn.Config(app, host=args.host, port=args.port, access_log=not args.no_access_log,
-                            log_level="info" if getattr(args, "verbose", 0) else "warning")
+                            log_level="info" if getattr(args, "verbose", 0) else "warning",
+                            http=header_timeout_protocol(args.header_timeout_s),
+                            limit_concurrency=args.limit_concurrency)
     # uvicorn re-raises the signal that stopped it once it is done; with the default SIGTERM action
     # that would kill us before the workers are stopped, so turn it into an exception.
     signal.signal(signal.SIGTERM, _exit_on_signal)
@@ -144,6 +149,16 @@ def _positive_float(raw: str | float) -> float:
     return value
 
 
+def _positive_int(raw: str | int) -> int:
+    try:
+        value = int(raw)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{raw!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{raw!r} must be at least 1")
+    return value
+
+
 def _data_db(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", type=Path, required=True, help="data folder")
     p.add_argument("--db", default=env_value("TRACEFORGE_DB", str),
@@ -163,6 +178,14 @@ def add_commands(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser
                    default=str(env_value("TRACEFORGE_UPLOAD_IDLE_S", float, DEFAULT_UPLOAD_IDLE_S)),
                    help="abandon an upload whose body sends nothing for this long, 400 "
                         "[env TRACEFORGE_UPLOAD_IDLE_S; default %(default)s]")
+    s.add_argument("--header-timeout-s", type=_positive_float,
+                   default=str(env_value("TRACEFORGE_HEADER_TIMEOUT_S", float, DEFAULT_HEADER_TIMEOUT_S)),
+                   help="close a connection whose request headers have not all arrived within this time "
+                        "[env TRACEFORGE_HEADER_TIMEOUT_S; default %(default)s]")
+    s.add_argument("--limit-concurrency", type=_positive_int,
+                   default=str(env_value("TRACEFORGE_LIMIT_CONCURRENCY", int, DEFAULT_LIMIT_CONCURRENCY)),
+                   help="most connections and requests at once; beyond it requests get 503 (keep it below the "
+                        "open-files limit) [env TRACEFORGE_LIMIT_CONCURRENCY; default %(default)s]")
     s.add_argument("--max-attempts", type=int, default=DEFAULT_MAX_ATTEMPTS, help="attempts per job (default 3)")
     s.add_argument("--no-access-log", action="store_true", help="do not log every request")
     s.set_defaults(func=cmd_serve)
