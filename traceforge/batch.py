@@ -8,37 +8,22 @@ import queue
 import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Callable
 
-from .config import VERSION, Config, to_dict
+from .config import Config
 from .errors import is_setup_error
+from .fs import is_url
 from .io import discover
 from .io.errors import InputError
 from .pipeline import process_input
 from .schema import read_manifest
 from .shard import Shard
-from .store import VideoWriter, assign_ids, clean_partials
+from .result import InputResult, publish_failed
+from .store import assign_ids, clean_partials
 
 log = logging.getLogger(__name__)
-
-
-@dataclass
-class InputResult:
-    path: str
-    video_id: str
-    status: str  # "done", "failed", "skipped" (done in an earlier run)
-    n_chunks: int = 0
-    n_3d: int = 0  # triplets
-    n_2d: int = 0  # triplets
-    reason: str | None = None
-    seconds: float = 0.0
-    n_triplets: int = 0
-
-    @property
-    def ok(self) -> bool:
-        return self.status in ("done", "skipped")
 
 
 def describe_error(e: BaseException) -> str:
@@ -67,24 +52,25 @@ def preflight(cfg: Config) -> None:
             raise MissingDependency(f"{CAMERAS.kind} backend '{cfg.pose}' is unavailable: {hint}")
 
 
-def run_one(path: Path, out: Path, video_id: str, cfg: Config, events=None) -> InputResult:
-    """Process one input; any failure becomes a failed manifest, never an exception."""
+def run_one(path: Path, out: Path, video_id: str, cfg: Config, events=None, source_name: str | None = None
+            ) -> InputResult:
+    """Process one input; any failure becomes a failed manifest, never an exception. ``source_name``:
+    what outputs and reasons call the input (a URL, for a local copy of an object)."""
     t0 = time.perf_counter()
     emit = events.put if events is not None else None
+    name = source_name or str(path)
     try:
-        m = process_input(path, out, video_id, cfg, progress=emit)
-        res = InputResult(str(path), video_id, "done", m["n_chunks"], m["n_3d"], m["n_2d"],
+        m = process_input(path, out, video_id, cfg, progress=emit, source_name=source_name)
+        res = InputResult(name, video_id, "done", m["n_chunks"], m["n_3d"], m["n_2d"],
                           reason=_two_d_reason(m) or m.get("reason"), n_triplets=m["n_triplets"])
     except Exception as e:  # noqa: BLE001 - a bad video must never stop the batch
-        reason = describe_error(e)
+        reason = describe_error(e).replace(str(path), name)
         if is_setup_error(e):
-            log.error("%s failed: %s", path, reason)
+            log.error("%s failed: %s", name, reason)
         elif not isinstance(e, InputError):
-            log.error("%s failed:\n%s", path, traceback.format_exc())
-        w = VideoWriter(out, video_id)
-        w.publish({"video_id": video_id, "source": str(path), "status": "failed", "reason": reason,
-                   "n_chunks": 0, "config": to_dict(cfg), "version": VERSION})
-        res = InputResult(str(path), video_id, "failed", reason=reason)
+            log.error("%s failed:\n%s", name, traceback.format_exc())
+        publish_failed(out, video_id, name, reason, cfg)
+        res = InputResult(name, video_id, "failed", reason=reason)
     res.seconds = time.perf_counter() - t0
     if emit:
         emit({"event": "input", "result": res.__dict__})
@@ -127,24 +113,29 @@ def run_batch(paths: list[Path], out: Path, cfg: Config, jobs: int = 1, overwrit
     """Process every input under ``paths`` (of ``shard`` only, when given) into ``out``; returns one
     result per input, in order."""
     preflight(cfg)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    n = clean_partials(out, shard.owns if shard is not None else None)
-    if n:
-        log.info("removed %d unfinished output folder(s) from an earlier run", n)
-    todo, skipped = plan(paths, out, overwrite, shard)
+    if is_url(out) or any(is_url(p) for p in paths):  # object storage on either side (traceforge.remote)
+        todo, skipped, one = _plan_urls(paths, str(out), overwrite, shard, cfg)
+        one = partial(one, run=run_one)
+    else:
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        n = clean_partials(out, shard.owns if shard is not None else None)
+        if n:
+            log.info("removed %d unfinished output folder(s) from an earlier run", n)
+        todo, skipped = plan(paths, out, overwrite, shard)
+        one = partial(run_one, out=out, cfg=cfg)
     if on_event:
         on_event({"event": "plan", "todo": len(todo), "skipped": len(skipped)})
     results: list[InputResult] = list(skipped)
     if jobs <= 1 or len(todo) <= 1:
         q = _Relay(on_event)
         for p, vid in todo:
-            results.append(run_one(p, out, vid, cfg, q))
+            results.append(one(p, video_id=vid, events=q))
     else:
         ctx = mp.get_context("spawn")
         with ctx.Manager() as mgr, ProcessPoolExecutor(jobs, mp_context=ctx) as pool:
             q = mgr.Queue()
-            futs = [pool.submit(run_one, p, out, vid, cfg, q) for p, vid in todo]
+            futs = [pool.submit(one, p, video_id=vid, events=q) for p, vid in todo]
             while not all(f.done() for f in futs) or not q.empty():
                 try:
                     ev = q.get(timeout=0.2)
@@ -155,6 +146,16 @@ def run_batch(paths: list[Path], out: Path, cfg: Config, jobs: int = 1, overwrit
             results.extend(f.result() for f in futs)
     order = {r.path: i for i, r in enumerate(sorted(results, key=lambda r: r.path))}
     return sorted(results, key=lambda r: order[r.path])
+
+
+def _plan_urls(paths, out: str, overwrite: bool, shard: Shard | None, cfg: Config):
+    from .remote import check_urls, plan_urls, runner
+
+    check_urls(paths, out)
+    todo, skipped = plan_urls(paths, out, overwrite, shard)
+    done = [InputResult(it.source, vid, "skipped", m.get("n_chunks", 0), m.get("n_3d", 0), m.get("n_2d", 0),
+                        n_triplets=m.get("n_triplets", 0)) for it, vid, m in skipped]
+    return todo, done, runner(out, cfg)
 
 
 class _Relay:

@@ -59,6 +59,12 @@ def cmd_process(args: argparse.Namespace) -> int:
         except ValueError as e:
             raise SystemExit(f"traceforge process: {e}") from None
     preflight(cfg)  # a set-up error is one line before any progress display (main() prints it)
+    from .fs import is_url
+
+    if any(is_url(u) for u in (args.out, *args.paths)):
+        from .remote import check_urls
+
+        check_urls(args.paths, args.out)  # no credentials, no bucket: one line too
     console, prog = _progress_ui()
     state = {"chunks": 0, "triplets": 0, "3d": 0}
     with prog:
@@ -136,8 +142,10 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     pr = sub.add_parser("process", help="process videos / recordings / directories into triplets")
-    pr.add_argument("paths", nargs="+", type=Path, help="video, image folder, TUM folder, .mcap, or a directory of them")
-    pr.add_argument("--out", type=Path, required=True, help="output folder")
+    # str, not Path: a URL (s3://bucket/videos/) would lose a slash to Path
+    pr.add_argument("paths", nargs="+", help="video, image folder, TUM folder, .mcap, or a directory of them; "
+                                             "or a URL of one or a prefix (s3://bucket/videos/, with the s3 extra)")
+    pr.add_argument("--out", required=True, help="output folder, or a URL prefix (s3://bucket/out/)")
     pr.add_argument("--config", type=Path, help="JSON or TOML config (any subset; see `traceforge config`)")
     pr.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="override one config field, e.g. --set chunk.window=32 --set track.fb_max_px=0.5 "

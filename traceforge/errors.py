@@ -9,10 +9,12 @@ from __future__ import annotations
 
 from .config import ConfigError
 from .deps import MissingDependency
+from .fs import StorageError
 from .learned import MissingWeights
 from .registry import UnknownBackend
 
-SETUP_ERRORS: tuple[type[BaseException], ...] = (ConfigError, MissingDependency, MissingWeights, UnknownBackend)
+SETUP_ERRORS: tuple[type[BaseException], ...] = (ConfigError, MissingDependency, MissingWeights, UnknownBackend,
+                                                 StorageError)
 
 
 def is_setup_error(e: BaseException) -> bool:

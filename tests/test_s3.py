@@ -1,0 +1,138 @@
+"""`traceforge process s3://... --out s3://...` against a real S3 server: moto in server mode on
+127.0.0.1, started here by process id and stopped by it (no client call is mocked)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+s3fs = pytest.importorskip("s3fs", reason="needs the s3 extra: pip install 'traceforge[s3]'")
+pytest.importorskip("moto.server", reason="needs moto[server] (the test extra)")
+
+from traceforge.synthetic.writers import write_tum, write_video  # noqa: E402
+
+SECRET = "tf-test-secret-7f3a9c"  # must never appear in an object, a log or an error
+BUCKET = "tfbucket"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def s3_env(tmp_path_factory):
+    port = _free_port()
+    log = open(tmp_path_factory.mktemp("moto") / "moto.log", "wb")
+    proc = subprocess.Popen([sys.executable, "-m", "moto.server", "-H", "127.0.0.1", "-p", str(port)],
+                            stdout=log, stderr=subprocess.STDOUT)
+    env = dict(os.environ, AWS_ENDPOINT_URL=f"http://127.0.0.1:{port}", AWS_ACCESS_KEY_ID="tf-test-key",
+               AWS_SECRET_ACCESS_KEY=SECRET, AWS_DEFAULT_REGION="us-east-1", AWS_EC2_METADATA_DISABLED="true",
+               AWS_SHARED_CREDENTIALS_FILE="/nonexistent", AWS_CONFIG_FILE="/nonexistent")
+    try:
+        deadline = time.time() + 30
+        while True:
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
+                break
+            except OSError:
+                if time.time() > deadline or proc.poll() is not None:
+                    raise RuntimeError("moto server did not start")
+                time.sleep(0.1)
+        yield env
+    finally:
+        os.kill(proc.pid, signal.SIGTERM)
+        proc.wait(timeout=10)
+        log.close()
+
+
+def _fs(env):
+    return s3fs.S3FileSystem(key=env["AWS_ACCESS_KEY_ID"], secret=env["AWS_SECRET_ACCESS_KEY"],
+                             client_kwargs={"endpoint_url": env["AWS_ENDPOINT_URL"]}, skip_instance_cache=True)
+
+
+def traceforge(env, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "traceforge", *args], capture_output=True, text=True, timeout=300,
+                          env=env)
+
+
+@pytest.fixture(scope="module")
+def bucket(s3_env, scene, tmp_path_factory):
+    """videos/: two good clips (one with a sidecar), a TUM folder, an empty object and a text file."""
+    seq = scene(width=160, height=120, n_frames=12, camera="orbit", object_motion=[(2, 10)], seed=7)
+    d = tmp_path_factory.mktemp("in")
+    write_video(d / "a.mp4", seq.rgb, seq.fps)
+    write_video(d / "sub" / "b.mp4", seq.rgb, seq.fps)
+    (d / "sub" / "b.json").write_text('{"instruction": "push the box"}')
+    write_tum(d / "rec", seq.rgb, seq.depth, seq.K, seq.fps)
+    (d / "empty.mp4").write_bytes(b"")
+    (d / "notes.mp4").write_text("this is not a video\n" * 20)
+    fs = _fs(s3_env)
+    fs.mkdir(BUCKET)
+    fs.put(str(d) + "/", f"{BUCKET}/videos/", recursive=True)
+    return fs, d
+
+
+def test_s3_to_s3_batch_isolates_bad_inputs_resumes_and_keeps_no_secret(s3_env, bucket, tmp_path):
+    fs, local_in = bucket
+    args = ("process", f"s3://{BUCKET}/videos/", "--out", f"s3://{BUCKET}/out/", "--chunking", "fixed")
+    r = traceforge(s3_env, *args)
+    assert r.returncode == 1, r.stdout + r.stderr  # two bad inputs
+    man = {vid: _manifest(fs, vid) for vid in ("a", "b", "rec", "empty", "notes")}
+    assert all(man[v]["status"] == "done" for v in ("a", "b", "rec")), man
+    assert man["a"]["source"] == f"s3://{BUCKET}/videos/a.mp4" and man["rec"]["n_3d"] >= 1
+    assert "file is empty" in man["empty"]["reason"] and man["empty"]["reason"].startswith(f"s3://{BUCKET}/videos/")
+    assert man["notes"]["status"] == "failed" and "/tmp" not in man["notes"]["reason"]
+    meta = _json(fs, f"{BUCKET}/out/b/{man['b']['triplets'][0]['key']}.json")
+    assert meta["instructions"][0]["text"] == "push the box"  # the sidecar object came along
+    for vid in ("a", "b", "rec"):  # every file the manifest names is there
+        names = {p.rsplit("/", 1)[-1] for p in fs.find(f"{BUCKET}/out/{vid}")}
+        for t in man[vid]["triplets"]:
+            assert {f"{t['key']}.{f}" for f in ("rgb.jpg", "trace.npy", "valid.npy", "json")} <= names
+    # The same input on disk gives the same triplet files, byte for byte.
+    local = traceforge(s3_env, "process", str(local_in / "a.mp4"), "--out", str(tmp_path / "out"), "--chunking", "fixed")
+    assert local.returncode == 0, local.stderr
+    for p in (tmp_path / "out" / "a").iterdir():
+        if p.suffix in (".npy", ".npz", ".jpg"):
+            assert fs.cat_file(f"{BUCKET}/out/a/{p.name}") == p.read_bytes(), p.name
+    # Second run: done inputs skipped (manifests untouched), failed ones retried; a video whose
+    # manifest is gone (an upload cut short) is done again.
+    stamp = fs.info(f"{BUCKET}/out/a/manifest.json")["LastModified"]
+    fs.rm_file(f"{BUCKET}/out/rec/manifest.json")
+    r2 = traceforge(s3_env, *args)
+    assert r2.returncode == 1 and "skipped" in r2.stdout, r2.stdout + r2.stderr
+    fs.invalidate_cache()
+    assert fs.info(f"{BUCKET}/out/a/manifest.json")["LastModified"] == stamp
+    assert _manifest(fs, "rec")["status"] == "done"
+    for out in (r, r2, local):
+        assert SECRET not in out.stdout + out.stderr
+    for p in fs.find(BUCKET):
+        assert SECRET.encode() not in fs.cat_file(p), p
+
+
+def test_missing_credentials_or_bucket_is_one_line(s3_env, bucket):
+    no_creds = {k: v for k, v in s3_env.items() if k not in ("AWS_ACCESS_KEY_ID", "AWS_SECRET_ACCESS_KEY")}
+    r = traceforge(no_creds, "process", f"s3://{BUCKET}/videos/", "--out", f"s3://{BUCKET}/out2/")
+    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "no credentials" in r.stderr, r.stderr
+    r = traceforge(s3_env, "process", f"s3://{BUCKET}/videos/", "--out", "s3://no-such-bucket-tf/out/")
+    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "no such bucket" in r.stderr, r.stderr
+    r = traceforge(s3_env, "process", f"s3://{BUCKET}/nothing-here/", "--out", f"s3://{BUCKET}/out2/")
+    assert r.returncode == 2 and "no such object or prefix" in r.stderr, r.stderr
+
+
+def _json(fs, path: str) -> dict:
+    import json
+
+    return json.loads(fs.cat_file(path))
+
+
+def _manifest(fs, vid: str) -> dict:
+    return _json(fs, f"{BUCKET}/out/{vid}/manifest.json")

@@ -1,0 +1,117 @@
+"""Object storage (``s3://``, ``gs://``, ``az://`` ...) through fsspec: the few operations a batch needs.
+
+fsspec (and s3fs, gcsfs, adlfs) are imported only when a URL is used, so ``import traceforge`` stays
+light. Credentials and the endpoint come from where the file system's own library looks: for S3 the
+environment (``AWS_ACCESS_KEY_ID``, ``AWS_PROFILE``, ``AWS_ENDPOINT_URL`` for an S3-compatible server),
+``~/.aws``, and fsspec's own configuration. TraceForge never reads, stores or logs them: a manifest
+records the object's URL only, and errors are reduced to one line without the client's request details.
+
+Object stores have no rename, so a video's folder is uploaded file by file with ``manifest.json``
+last (:func:`upload_folder`): a folder is done when its manifest is present, as on disk.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+MANIFEST = "manifest.json"  # = traceforge.schema.MANIFEST (that module imports pydantic; this one stays bare)
+
+
+class StorageError(Exception):
+    """Object storage cannot be used as given (no credentials, no bucket, no s3fs): one line, no traceback."""
+
+
+def is_url(s: object) -> bool:
+    """True for ``proto://...`` other than ``file://`` (a local path stays a path)."""
+    s = str(s)
+    return "://" in s and not s.startswith("file://")
+
+
+def open_url(url: str):
+    """(file system, path without the protocol) for ``url``; a :class:`StorageError` when its
+    library is not installed."""
+    try:
+        from fsspec.core import url_to_fs
+
+        return url_to_fs(url)
+    except ImportError as e:  # fsspec names the package a protocol needs
+        proto = url.split("://", 1)[0]
+        extra = {"s3": "s3", "gs": "gcs", "gcs": "gcs", "az": "azure", "abfs": "azure"}.get(proto, "s3")
+        raise StorageError(f"{proto}:// needs its file system library ({e}); pip install 'traceforge[{extra}]'") from None
+    except ValueError as e:
+        raise StorageError(f"{url}: {e}") from None
+
+
+def explain(url: str, e: BaseException) -> str:
+    """A storage failure as one line a person can act on (never the request's headers or keys)."""
+    name = type(e).__name__
+    text = str(e)
+    if "NoCredentials" in name or "Unable to locate credentials" in text:
+        return (f"{url}: no credentials found (set AWS_ACCESS_KEY_ID and AWS_SECRET_ACCESS_KEY, or AWS_PROFILE; "
+                "AWS_ENDPOINT_URL for an S3-compatible server)")
+    if "NoSuchBucket" in text or "bucket does not exist" in text.lower():
+        return f"{url}: no such bucket"
+    if isinstance(e, PermissionError) or "AccessDenied" in text or "InvalidAccessKeyId" in text \
+            or "SignatureDoesNotMatch" in text:
+        return f"{url}: access denied (check the credentials and the bucket's permissions)"
+    if isinstance(e, FileNotFoundError):
+        return f"{url}: not found"
+    if "Could not connect" in text or "ConnectTimeout" in name or "EndpointConnectionError" in name:
+        return f"{url}: cannot reach the storage endpoint (AWS_ENDPOINT_URL or the network)"
+    return f"{url}: {name}"
+
+
+def check_bucket(fs, path: str, url: str) -> None:
+    """Raise a :class:`StorageError` unless the bucket of ``path`` is there and readable."""
+    bucket = path.split("/", 1)[0]
+    try:
+        fs.ls(bucket, refresh=True)
+    except Exception as e:  # noqa: BLE001 - every client failure becomes one line
+        raise StorageError(explain(url, e)) from None
+
+
+def list_files(fs, path: str) -> list[str]:
+    """Every object at or below ``path`` (no protocol), sorted; ``[path]`` for one object."""
+    if fs.isfile(path):
+        return [path]
+    return sorted(fs.find(path.rstrip("/"), withdirs=False))
+
+
+def read_json(fs, path: str) -> dict | None:
+    """The JSON object at ``path``, or None when absent or unreadable (an unfinished upload)."""
+    try:
+        return json.loads(fs.cat_file(path))
+    except (OSError, ValueError):
+        return None
+
+
+def fetch(fs, path: str, local: Path) -> None:
+    """Copy the object or prefix ``path`` to ``local`` (a file, or a folder for a prefix)."""
+    if fs.isdir(path):
+        local.mkdir(parents=True, exist_ok=True)
+        fs.get(path.rstrip("/") + "/", str(local) + "/", recursive=True)
+    else:
+        local.parent.mkdir(parents=True, exist_ok=True)
+        fs.get_file(path, str(local))
+
+
+def upload_folder(local: Path, fs, path: str) -> None:
+    """Publish a finished local video folder at ``path``: an earlier manifest removed first (so a crash
+    in between leaves "not done", never an old manifest over new files), every file uploaded, files of an
+    earlier run that are not in this one removed, ``manifest.json`` last."""
+    path = path.rstrip("/")
+    names = sorted(p.name for p in local.iterdir() if p.is_file())
+    old = fs.find(path, withdirs=False) if fs.exists(path) else []
+    if f"{path}/{MANIFEST}" in old:
+        fs.rm_file(f"{path}/{MANIFEST}")
+    for n in names:
+        if n != MANIFEST:
+            fs.put_file(str(local / n), f"{path}/{n}")
+    stale = [p for p in old if p.rsplit("/", 1)[-1] not in names]
+    if stale:
+        fs.rm(stale)
+    fs.put_file(str(local / MANIFEST), f"{path}/{MANIFEST}")
+    log.info("uploaded %d files to %s", len(names), fs.unstrip_protocol(path))
