@@ -25,6 +25,7 @@ from traceforge.workers.stores import open_store
 from traceforge.workers.layout import incoming_dir
 
 from .auth import Authenticator
+from .http_rules import HttpRules
 from .metrics import CONTENT_TYPE, render_metrics
 from .routes_files import router as files_router
 from .routes_jobs import router as jobs_router
@@ -89,13 +90,15 @@ def create_app(settings: ServiceSettings, store: JobStore | None = None) -> Fast
 
     # No /docs or /redoc: FastAPI's pages load Swagger UI / ReDoc from a public CDN, and the service
     # loads nothing from elsewhere (like its web page). /openapi.json stays for any local viewer.
+    # redirect_slashes off: Starlette's redirect echoes the Host header (see .http_rules).
     app = FastAPI(title="TraceForge", version="1", description=DESCRIPTION, lifespan=lifespan, docs_url=None,
-                  redoc_url=None)
+                  redoc_url=None, redirect_slashes=False)
     app.state.settings = settings
     app.state.store = store
     app.state.auth = authenticator
 
-    @app.get("/healthz", tags=["service"], summary="liveness and store reachability (no auth)")
+    @app.get("/healthz", tags=["service"], summary="liveness and store reachability (no auth)",
+             responses={503: {"description": "the job store is unreachable"}})
     def healthz() -> JSONResponse:
         try:
             store.ping()
@@ -107,11 +110,12 @@ def create_app(settings: ServiceSettings, store: JobStore | None = None) -> Fast
         return JSONResponse({"status": "ok"})
 
     @app.get("/metrics", tags=["service"], summary="Prometheus metrics (no auth; aggregates only)",
-             response_class=Response)
+             response_class=Response, responses={200: {"content": {"text/plain": {}}}})
     def metrics() -> Response:
         return Response(render_metrics(store), media_type=CONTENT_TYPE)
 
     app.include_router(jobs_router)
     app.include_router(files_router)
     mount_web(app)  # the web page at / (open; its API calls carry the token)
+    app.add_middleware(HttpRules, router=app.router)
     return app

@@ -13,7 +13,7 @@ import os
 import re
 from pathlib import Path
 
-from fastapi import Request
+from fastapi import HTTPException, Request
 from fastapi.responses import FileResponse, Response
 from starlette.datastructures import Headers
 from starlette.types import Receive, Scope, Send
@@ -77,7 +77,10 @@ class _RangeFileResponse(FileResponse):
 
 def send_file(request: Request, path: Path, media_type: str, filename: str | None = None) -> Response:
     """``path`` as a response to ``request``: 200, 206 for ranges, 304 for a matching ``If-None-Match``."""
-    st = os.stat(path)
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:  # removed (DELETE, or from storage) since the route found it
+        raise HTTPException(410, "the file was removed from storage") from None
     response = _RangeFileResponse(path, media_type=media_type, filename=filename, stat_result=st)
     inm = request.headers.get("if-none-match")
     if inm is not None and request.method in ("GET", "HEAD") and etag_matches(inm, response.headers["etag"]):

@@ -12,6 +12,7 @@ from traceforge.schema import MANIFEST, read_manifest
 
 from .deps import current_owner, job_paths, owned_job
 from .filesend import send_file
+from .openapi_responses import file_responses, responses
 
 router = APIRouter(prefix="/v1", tags=["results"])
 
@@ -19,6 +20,7 @@ router = APIRouter(prefix="/v1", tags=["results"])
 _FILE_RE = re.compile(r"[A-Za-z0-9_]+(\.[A-Za-z0-9_]+)*")
 _MEDIA = {".jpg": "image/jpeg", ".png": "image/png", ".json": "application/json", ".npy": "application/octet-stream",
           ".npz": "application/octet-stream"}
+_FILE_CONTENT = {t: {} for t in sorted(set(_MEDIA.values()))}
 
 
 def _header(name: str, description: str) -> dict:
@@ -41,11 +43,8 @@ def _succeeded(request: Request, job_id: str, owner: str) -> Job:
 
 @router.head("/jobs/{job_id}/archive", include_in_schema=False)
 @router.get("/jobs/{job_id}/archive", response_class=FileResponse, openapi_extra=_FILE_HEADERS,
-                  summary="all triplets as one tar (WebDataset shard); supports Range and If-None-Match",
-                  responses={200: {"content": {"application/x-tar": {}}}, 206: {"description": "partial content"},
-                             304: {"description": "If-None-Match matches the ETag"},
-                             409: {"description": "not succeeded yet"},
-                             416: {"description": "no requested range starts before the end"}})
+            summary="all triplets as one tar (WebDataset shard); supports Range and If-None-Match",
+            responses=file_responses({"application/x-tar": {}}))
 def archive(request: Request, job_id: str, owner: str = Depends(current_owner)) -> Response:
     job = _succeeded(request, job_id, owner)
     path = job_paths(request, job_id).archive
@@ -56,7 +55,7 @@ def archive(request: Request, job_id: str, owner: str = Depends(current_owner)) 
 
 
 @router.get("/jobs/{job_id}/manifest", summary="the job's manifest.json", response_class=FileResponse,
-            openapi_extra=_FILE_HEADERS)
+            openapi_extra=_FILE_HEADERS, responses=file_responses({"application/json": {}}))
 def manifest(request: Request, job_id: str, owner: str = Depends(current_owner)) -> Response:
     job = _succeeded(request, job_id, owner)
     path = job_paths(request, job_id).video_dir(job.video_id) / MANIFEST
@@ -66,6 +65,7 @@ def manifest(request: Request, job_id: str, owner: str = Depends(current_owner))
 
 
 @router.get("/jobs/{job_id}/chunks/{k}/{file}", response_class=FileResponse, openapi_extra=_FILE_HEADERS,
+            responses=file_responses(_FILE_CONTENT),
             summary="one file of chunk k's first triplet (reference frame = the chunk's start), which also "
                     "carries the chunk's extras: rgb.jpg, depth.png, trace.npy, valid.npy, raw.npz, json, "
                     "start.jpg, mid.jpg, end.jpg, previews")
@@ -82,6 +82,7 @@ def chunk_file(request: Request, job_id: str, k: int = Path(ge=0, le=10_000_000)
 
 
 @router.get("/jobs/{job_id}/triplets/{key}/{file}", response_class=FileResponse, openapi_extra=_FILE_HEADERS,
+            responses=file_responses(_FILE_CONTENT),
             summary="one file of the triplet with this key (as the manifest lists it): rgb.jpg, depth.png, "
                     "trace.npy, valid.npy, raw.npz or json")
 def triplet_file(request: Request, job_id: str, key: str = Path(max_length=96), file: str = Path(max_length=64),
@@ -96,10 +97,12 @@ def triplet_file(request: Request, job_id: str, key: str = Path(max_length=96), 
     return _serve(request, paths.video_dir(job.video_id), key, file, f"triplet {key}")
 
 
-@router.get("/jobs/{job_id}/report", response_class=HTMLResponse,
+# No response_class=HTMLResponse: it would document the JSON errors as text/html too.
+@router.get("/jobs/{job_id}/report",
             summary="the dataset report of the job's output (`traceforge report`): one self-contained HTML page",
-            responses={200: {"content": {"text/html": {}}}, 409: {"description": "not succeeded yet"},
-                       503: {"description": "the report extra (matplotlib) is not installed"}})
+            responses={200: {"content": {"text/html": {}}},
+                       **responses(401, 404, 409, 410, 422, 503, s409="not succeeded yet",
+                                   s503="the report extra (matplotlib) is not installed")})
 def report(request: Request, job_id: str, owner: str = Depends(current_owner)) -> Response:
     job = _succeeded(request, job_id, owner)
     folder = job_paths(request, job_id).video_dir(job.video_id)
@@ -113,8 +116,13 @@ def report(request: Request, job_id: str, owner: str = Depends(current_owner)) -
     from traceforge.export.report_html import render
 
     # Links go to this API's triplet files (they need the same bearer token as this page).
-    data = collect(folder, link=lambda vid, key, fld: f"/v1/jobs/{job_id}/triplets/{key}/{fld}")
-    return HTMLResponse(render(data, title=f"TraceForge report: job {job_id} ({job.video_id})"))
+    try:
+        data = collect(folder, link=lambda vid, key, fld: f"/v1/jobs/{job_id}/triplets/{key}/{fld}")
+        page = render(data, title=f"TraceForge report: job {job_id} ({job.video_id})")
+    except FileNotFoundError:
+        # Deleted (DELETE, or from storage) while the page was being made: gone, as for the downloads.
+        raise HTTPException(410, "the job's output was removed while its report was being made") from None
+    return HTMLResponse(page)
 
 
 def _check_name(file: str) -> None:

@@ -18,9 +18,10 @@ from traceforge.workers.jobs import TERMINAL, IdempotencyConflict, Job, NewJob, 
 from traceforge.workers.layout import JobPaths, incoming_dir
 
 from .deps import current_owner, in_thread, owned_job, remove_job_files, settings_of, store_of
+from .openapi_responses import responses
 from .options import JobOptions, OptionsError, parse_options
-from .upload import UPLOAD_EXTS, BodyIdleTimeout, Received, UploadError, idle_limited, receive_multipart, safe_name, \
-    sniff
+from .upload import UPLOAD_EXTS, BodyIdleTimeout, Received, StorageFault, UploadError, idle_limited, receive_multipart, \
+    safe_name, size_limited, sniff
 from .views import JobList, JobOut, Status, decode_page_token, encode_page_token, job_out
 
 log = logging.getLogger(__name__)
@@ -54,7 +55,7 @@ def _video_id(name: str) -> str:
 
 @router.post("/jobs", status_code=202, response_model=JobOut, openapi_extra=_UPLOAD_BODY,
              summary="upload a video or recording and queue a job",
-             responses={401: {}, 413: {}, 415: {}, 422: {}})
+             responses=responses(400, 401, 413, 415, 422, 507, s400="the upload body stopped arriving (RequestTimeout)"))
 async def create_job(request: Request, owner: str = Depends(current_owner),
                      idempotency_key: str | None = Header(None, description="same key + same body -> same job")
                      ) -> Response:
@@ -67,7 +68,7 @@ async def create_job(request: Request, owner: str = Depends(current_owner),
         # Rejected before reading a byte; the connection is closed rather than drained.
         raise HTTPException(413, f"request body of {declared} bytes exceeds the upload limit of "
                                  f"{s.max_upload_bytes} bytes", headers={"Connection": "close"})
-    body = idle_limited(request.stream(), s.upload_idle_s)
+    body = size_limited(idle_limited(request.stream(), s.upload_idle_s), limit)
     try:
         got = await receive_multipart(body, request.headers.get("content-type", ""), incoming_dir(s.data_dir),
                                       s.max_upload_bytes, s.max_options_bytes)
@@ -82,9 +83,10 @@ async def create_job(request: Request, owner: str = Depends(current_owner),
                 drained += len(chunk)
                 if drained > DRAIN_MAX:
                     break
-        except Exception:  # noqa: BLE001 - the client went away or went silent
+        except Exception:  # noqa: BLE001 - the client went away, went silent, or sent past the limit
             pass
-        raise HTTPException(e.status, str(e)) from None
+        headers = {"Connection": "close"} if e.status == 413 else None  # the rest of the body is not read
+        raise HTTPException(e.status, str(e), headers=headers) from None
     try:
         opts, kind = _validate(got)
         job, created = await in_thread(_store_job, request, owner, got, opts, kind, idempotency_key)
@@ -119,14 +121,19 @@ def _store_job(request: Request, owner: str, got: Received, opts: JobOptions, ki
     name = safe_name(got.filename, kind)
     paths = JobPaths(s.data_dir, job_id)
     # Files first, row last: a worker can claim the job the moment its row exists.
-    paths.input_dir.mkdir(parents=True, exist_ok=True)
     dest = paths.input_dir / name
     assert got.tmp_path is not None
-    os.replace(got.tmp_path, dest)
-    got.tmp_path = None
-    sidecar = opts.sidecar()
-    if sidecar is not None:
-        dest.with_suffix(".json").write_text(json.dumps(sidecar, indent=2) + "\n")
+    try:
+        paths.input_dir.mkdir(parents=True, exist_ok=True)
+        os.replace(got.tmp_path, dest)
+        got.tmp_path = None
+        sidecar = opts.sidecar()
+        if sidecar is not None:
+            dest.with_suffix(".json").write_text(json.dumps(sidecar, indent=2) + "\n")
+    except OSError as e:  # jobs/ full or read-only: leave nothing behind (the caller removes the upload)
+        shutil.rmtree(paths.root, ignore_errors=True)
+        fault = StorageFault(e, paths.root)
+        raise HTTPException(fault.status, str(fault)) from None
     canonical = opts.canonical()
     idem_hash = hashlib.sha256(f"{got.sha256}\n{json.dumps(canonical, sort_keys=True)}".encode()).hexdigest()
     new = NewJob(id=job_id, owner=owner, input_path=str(dest.relative_to(s.data_dir)), input_name=name,
@@ -149,7 +156,8 @@ def _store_job(request: Request, owner: str, got: Received, opts: JobOptions, ki
     return job, True
 
 
-@router.get("/jobs", response_model=JobList, summary="the caller's jobs, newest first")
+@router.get("/jobs", response_model=JobList, summary="the caller's jobs, newest first",
+            responses=responses(400, 401, 422, s400="page_token is not one this API issued"))
 def list_jobs(request: Request, owner: str = Depends(current_owner), status: Status | None = None,
               page_size: int | None = Query(None, ge=1, le=200), page_token: str | None = None) -> JobList:
     s = settings_of(request)
@@ -165,12 +173,14 @@ def list_jobs(request: Request, owner: str = Depends(current_owner), status: Sta
     return JobList(jobs=[job_out(j) for j in jobs[:size]], next_page_token=nxt)
 
 
-@router.get("/jobs/{job_id}", response_model=JobOut, summary="one job's status and progress")
+@router.get("/jobs/{job_id}", response_model=JobOut, summary="one job's status and progress",
+            responses=responses(401, 404, 422))
 def get_job(request: Request, job_id: str, owner: str = Depends(current_owner)) -> Response:
     return _job_response(owned_job(request, job_id, owner))
 
 
-@router.get("/jobs/{job_id}/events", summary="the job's audit trail (claims, lease expiries, retries...)")
+@router.get("/jobs/{job_id}/events", summary="the job's audit trail (claims, lease expiries, retries...)",
+            responses=responses(401, 404, 422))
 def job_events(request: Request, job_id: str, owner: str = Depends(current_owner)) -> dict:
     from .views import iso
 
@@ -180,7 +190,7 @@ def job_events(request: Request, job_id: str, owner: str = Depends(current_owner
 
 
 @router.post("/jobs/{job_id}:cancel", response_model=JobOut, summary="stop a queued or running job",
-             responses={409: {"description": "already finished"}})
+             responses=responses(401, 404, 409, 422, s409="already finished"))
 def cancel_job(request: Request, job_id: str, owner: str = Depends(current_owner)) -> Response:
     job = owned_job(request, job_id, owner)
     if job.status in TERMINAL:
@@ -192,7 +202,8 @@ def cancel_job(request: Request, job_id: str, owner: str = Depends(current_owner
 
 
 @router.post("/jobs/{job_id}:retry", status_code=202, response_model=JobOut,
-             summary="queue a failed or canceled job again", responses={409: {"description": "not retryable"}})
+             summary="queue a failed or canceled job again",
+             responses=responses(401, 404, 409, 422, s409="not failed or canceled, or its input is gone"))
 def retry_job(request: Request, job_id: str, owner: str = Depends(current_owner)) -> Response:
     job = owned_job(request, job_id, owner)
     if job.status in ("failed", "canceled") and not job.resolve_input(settings_of(request).data_dir).exists():
@@ -206,7 +217,8 @@ def retry_job(request: Request, job_id: str, owner: str = Depends(current_owner)
     return _job_response(job, 202, Location=f"/v1/jobs/{job.id}")
 
 
-@router.delete("/jobs/{job_id}", status_code=204, summary="cancel the job if needed and delete it and its files")
+@router.delete("/jobs/{job_id}", status_code=204, summary="cancel the job if needed and delete it and its files",
+               responses=responses(401, 404, 422))
 def delete_job(request: Request, job_id: str, owner: str = Depends(current_owner)) -> Response:
     owned_job(request, job_id, owner)
     store = store_of(request)

@@ -9,6 +9,7 @@ stops arriving before its end is given up after an idle time (400 ``RequestTimeo
 from __future__ import annotations
 
 import hashlib
+import logging
 import os
 import re
 import unicodedata
@@ -19,6 +20,8 @@ from pathlib import Path
 
 import anyio
 from python_multipart.multipart import MultipartParser, parse_options_header
+
+log = logging.getLogger(__name__)
 
 MAX_HEADER_BYTES = 16 * 1024
 MAX_BOUNDARY_BYTES = 256  # python_multipart's limit (RFC 2046 asks for at most 70)
@@ -43,6 +46,28 @@ class BodyIdleTimeout(UploadError):
     def __init__(self, idle_s: float, received: int):
         super().__init__(400, f"RequestTimeout: no data of the request body arrived for {idle_s:g} s "
                               f"(after {received} bytes); the upload was abandoned, send it again")
+
+
+class StorageFault(UploadError):
+    """The server's storage refused the upload (full, read-only, not permitted): 507, the server's
+    fault, not the client's. The operator gets the path and the error in the log; the client gets
+    neither path nor blame."""
+
+    def __init__(self, e: OSError, where: Path):
+        log.error("cannot store an upload under %s: %s", where, e)
+        super().__init__(507, f"the server cannot store the upload right now ({e.strerror or type(e).__name__}); "
+                              "nothing was kept; try again later, or tell the server's operator")
+
+
+async def size_limited(body: AsyncIterator[bytes], limit: int) -> AsyncIterator[bytes]:
+    """``body``, raising 413 once more than ``limit`` bytes arrived. Every byte counts, the multipart
+    preamble and epilogue (which the parser skips) included: a chunked body declares no length."""
+    received = 0
+    async for chunk in body:
+        received += len(chunk)
+        if received > limit:
+            raise UploadError(413, f"request body exceeds the upload limit ({limit} bytes with the form's overhead)")
+        yield chunk
 
 
 async def idle_limited(body: AsyncIterator[bytes], idle_s: float) -> AsyncIterator[bytes]:
@@ -127,7 +152,10 @@ async def receive_multipart(body: AsyncIterator[bytes], content_type: str, incom
     got = Received()
     state: dict = {"name": None, "filename": None, "hdr_field": b"", "hdr_value": b"", "headers": {},
                    "buf": None, "file": None, "hash": None, "error": None}
-    incoming.mkdir(parents=True, exist_ok=True)
+    try:
+        incoming.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise StorageFault(e, incoming) from None
 
     def on_part_begin() -> None:
         state.update(name=None, filename=None, headers={}, buf=None)
@@ -198,6 +226,9 @@ async def receive_multipart(body: AsyncIterator[bytes], content_type: str, incom
     except UploadError:
         _discard(state, got)
         raise
+    except OSError as e:  # writing the file: the disk is full or read-only, no fault of the client's
+        _discard(state, got)
+        raise StorageFault(e, incoming) from None
     except Exception as e:  # noqa: BLE001 - any parser failure is the client's malformed body
         _discard(state, got)
         raise UploadError(422, f"malformed multipart body: {e}") from e
@@ -208,7 +239,13 @@ async def receive_multipart(body: AsyncIterator[bytes], content_type: str, incom
 
 def _discard(state: dict, got: Received) -> None:
     if state.get("file") is not None:
-        state["file"].close()
+        try:
+            state["file"].close()  # on a full disk, flushing the rest fails again
+        except OSError:
+            pass
     if got.tmp_path is not None:
-        got.tmp_path.unlink(missing_ok=True)
+        try:
+            got.tmp_path.unlink(missing_ok=True)
+        except OSError:  # a read-only folder: the file could not have been made either
+            pass
         got.tmp_path = None

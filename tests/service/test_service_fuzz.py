@@ -1,5 +1,6 @@
 """Fuzz every route of the OpenAPI document with schemathesis against a real ``serve`` on loopback:
-no request may get a 5xx.
+no request may get a 5xx, and every answer must conform to the document (its status listed for the
+route, its content type and body schema and headers as documented).
 
 Bounded: a fixed number of examples per route and generation mode (derandomized, no shrinking, no
 example database), a per-request timeout and a time budget after which nothing more is sent. The
@@ -18,7 +19,10 @@ import requests
 import schemathesis
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis.errors import Unsatisfiable
+from schemathesis.checks import not_a_server_error
 from schemathesis.generation import GenerationMode
+from schemathesis.specs.openapi.checks import (content_type_conformance, response_headers_conformance,
+                                               response_schema_conformance, status_code_conformance)
 from svc_helpers import TOKENS, Server, pg_reason, pg_schema_url, upload, wait_job
 
 EXAMPLES = {GenerationMode.POSITIVE: 12, GenerationMode.NEGATIVE: 12}
@@ -27,6 +31,8 @@ BUDGET_S = 150.0
 REQUEST_TIMEOUT_S = 10.0
 # Changing a real job would end the runs that use its id; those routes get random ids only.
 MUTATING = {"DELETE", "POST"}
+CHECKS = [not_a_server_error, status_code_conformance, content_type_conformance, response_schema_conformance,
+          response_headers_conformance]
 
 
 class LoopbackSession(requests.Session):
@@ -97,8 +103,11 @@ def test_no_route_gives_a_server_error(fuzz_server, clips):
                           allow_redirects=False)
             stats["examples"] += 1
             statuses[r.status_code] += 1
-            if r.status_code >= 500:
-                errors.append(f"{r.status_code} {op.label}: {case.as_curl_command(headers=auth)}\n  -> {r.text[:300]}")
+            try:
+                case.validate_response(r, checks=CHECKS, headers=auth)
+            except (AssertionError, BaseExceptionGroup) as e:  # schemathesis: a group of the checks that failed
+                errors.append(f"{r.status_code} {op.label}: {case.as_curl_command(headers=auth)}\n  -> {r.text[:300]}"
+                              f"\n  {str(e).strip()[:600]}")
 
         try:
             check()
@@ -114,7 +123,7 @@ def test_no_route_gives_a_server_error(fuzz_server, clips):
             run(op, op.as_strategy(path_parameters={"job_id": job["id"]}), EXAMPLES_WITH_JOB)
     took = time.monotonic() - t0
     summary = (f"schemathesis: {stats['examples']} requests over {len(routes)} operations in {took:.1f} s, "
-               f"{len(errors)} server errors, {stats['skipped (over budget)']} skipped over budget, "
+               f"{len(errors)} failures (5xx or not as documented), {stats['skipped (over budget)']} skipped over budget, "
                f"{stats['operation/mode pairs with no case']} operation/mode pairs with no case; "
                f"statuses {dict(sorted(statuses.items()))}")
     print(summary)
