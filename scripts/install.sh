@@ -10,7 +10,7 @@ log=$(mktemp)
 # The learned backends' tests run on the CPU with stand-ins; pin the CPU wheel before anything asks for torch.
 .venv/bin/python -m pip show torch >/dev/null 2>&1 || .venv/bin/python -m pip install -q torch==2.13.0 >"$log" 2>&1 \
   || { grep -v "^WARNING: Location" "$log" >&2; exit 1; }
-if ! .venv/bin/python -m pip install -q -e ".[colmap,service,postgres,export,vlm,lerobot,rerun,report,s3,test]" >"$log" 2>&1; then
+if ! .venv/bin/python -m pip install -q -e ".[colmap,service,postgres,export,vlm,lerobot,rerun,report,s3,ray,test]" >"$log" 2>&1; then
   grep -v "^WARNING: Location" "$log" >&2; rm -f "$log"; exit 1
 fi
 rm -f "$log"

@@ -109,9 +109,11 @@ def plan(paths: list[Path], out: Path, overwrite: bool, shard: Shard | None = No
 
 
 def run_batch(paths: list[Path], out: Path, cfg: Config, jobs: int = 1, overwrite: bool = False,
-              on_event: Callable[[dict], None] | None = None, shard: Shard | None = None) -> list[InputResult]:
+              on_event: Callable[[dict], None] | None = None, shard: Shard | None = None,
+              engine: str = "local", address: str | None = None) -> list[InputResult]:
     """Process every input under ``paths`` (of ``shard`` only, when given) into ``out``; returns one
-    result per input, in order."""
+    result per input, in order. ``engine="ray"``: one Ray task per input (:mod:`traceforge.ray_engine`)
+    on the cluster at ``address`` (None: a local one), instead of ``jobs`` processes."""
     preflight(cfg)
     if is_url(out) or any(is_url(p) for p in paths):  # object storage on either side (traceforge.remote)
         todo, skipped, one = _plan_urls(paths, str(out), overwrite, shard, cfg)
@@ -127,7 +129,11 @@ def run_batch(paths: list[Path], out: Path, cfg: Config, jobs: int = 1, overwrit
     if on_event:
         on_event({"event": "plan", "todo": len(todo), "skipped": len(skipped)})
     results: list[InputResult] = list(skipped)
-    if jobs <= 1 or len(todo) <= 1:
+    if engine == "ray":
+        from .ray_engine import run_ray
+
+        results.extend(run_ray(todo, one, address, on_event))
+    elif jobs <= 1 or len(todo) <= 1:
         q = _Relay(on_event)
         for p, vid in todo:
             results.append(one(p, video_id=vid, events=q))

@@ -87,7 +87,7 @@ def cmd_process(args: argparse.Namespace) -> int:
                 prog.update(videos, info=f"{r['video_id']}: {r['status']}")
 
         results = run_batch(args.paths, args.out, cfg, jobs=args.jobs, overwrite=args.overwrite, on_event=on_event,
-                            shard=shard)
+                            shard=shard, engine=args.engine, address=args.address)
     table = Table(title=f"traceforge process -> {args.out}" + (f" (shard {shard})" if shard else ""))
     for col in ("input", "status", "chunks", "triplets", "3D", "2D", "reason"):
         table.add_column(col, overflow="fold")
@@ -158,6 +158,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="a triplet every N frames of each chunk (default 5); 0 = one triplet per chunk")
     pr.add_argument("--jobs", type=int, default=1, help="inputs processed in parallel (processes)")
     pr.add_argument("--overwrite", action="store_true", help="redo inputs that are already complete")
+    pr.add_argument("--engine", choices=["local", "ray"], default="local",
+                    help="local: --jobs processes; ray: one Ray task per input (the ray extra; docs/scale.md)")
+    pr.add_argument("--address", help="with --engine ray: the cluster's address (host:port of its head; "
+                                      "default: RAY_ADDRESS, else a local Ray)")
     pr.add_argument("--shard", metavar="I/N", help="only the I-th (0-based) of N stable shards of the inputs, "
                                                    "by a hash of the video id (job arrays: --shard $SLURM_ARRAY_TASK_ID/N)")
     pr.add_argument("--color-topic", help="MCAP colour topic (default: detected)")
