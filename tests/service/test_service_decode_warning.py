@@ -9,8 +9,13 @@ import sys
 from svc_helpers import REPO
 
 
-def test_a_short_decode_is_warned_once(tmp_path, clips):
-    data = clips["clip"].read_bytes()
+def test_a_short_decode_is_warned_once(tmp_path):
+    from traceforge.synthetic.render import SceneSpec, render
+    from traceforge.synthetic.writers import write_video
+
+    # Motion early in the clip: the events pass and the chunks' pass both read to the end.
+    seq = render(SceneSpec(width=160, height=120, n_frames=32, camera="orbit", object_motion=[(4, 20)], seed=5))
+    data = write_video(tmp_path / "clip.mp4", seq.rgb, seq.fps).read_bytes()
     cut = tmp_path / "cut.mp4"
     cut.write_bytes(data[: len(data) - 200])  # the last frames' bytes are gone; the index still lists them
     # Event chunking reads the frames twice (a cheap first pass finds the events).
