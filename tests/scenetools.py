@@ -15,6 +15,16 @@ def chunk_files(out: Path, video_id: str) -> list[str]:
     return [c["triplets"][0] for c in m["chunks"]]
 
 
+def video_dir(d: Path, seq, n: int) -> Path:
+    """A folder ``d`` of n copies of ``seq`` as ``v0.mp4`` ... (a batch's inputs)."""
+    from traceforge.synthetic.writers import write_video
+
+    d.mkdir(parents=True, exist_ok=True)
+    for i in range(n):
+        write_video(d / f"v{i}.mp4", seq.rgb, seq.fps)
+    return d
+
+
 def triplet_files(out: Path, video_id: str) -> list[str]:
     """Every triplet key, in manifest order."""
     import json

@@ -15,6 +15,8 @@ import pytest
 
 from traceforge.synthetic.writers import write_mcap_strings, write_tum, write_video
 
+from scenetools import video_dir
+
 
 def traceforge(*args: str, **kw) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "traceforge", *args], capture_output=True, text=True,
@@ -100,10 +102,7 @@ def test_killed_batch_resumes_without_taking_partial_output(small, tmp_path):
 
 
 def test_parallel_jobs_and_backends_listing(small, tmp_path):
-    d = tmp_path / "in"
-    d.mkdir()
-    for i in range(3):
-        write_video(d / f"v{i}.mp4", small.rgb, small.fps)
+    d = video_dir(tmp_path / "in", small, 3)
     out = tmp_path / "out"
     r = traceforge("process", str(d), "--out", str(out), "--jobs", "2")
     assert r.returncode == 0, r.stdout + r.stderr

@@ -20,7 +20,7 @@ import pytest
 
 pytest.importorskip("ray", reason="needs the ray extra: pip install 'traceforge[ray]'")
 
-from traceforge.synthetic.writers import write_video  # noqa: E402
+from scenetools import video_dir  # noqa: E402
 
 RAY = str(Path(sys.executable).with_name("ray"))
 PORT = 6379  # the namespace is the test's own: nothing else listens there
@@ -86,10 +86,7 @@ def _run(ns: str | None, env: dict, *args: str) -> subprocess.CompletedProcess:
 def test_ray_batch_matches_jobs_2_and_resumes(cluster, scene, tmp_path):
     ns, env = cluster
     seq = scene(width=160, height=120, n_frames=12, camera="orbit", object_motion=[(2, 10)], seed=7)
-    d = tmp_path / "in"
-    d.mkdir()
-    for i in range(4):
-        write_video(d / f"v{i}.mp4", seq.rgb, seq.fps)
+    d = video_dir(tmp_path / "in", seq, 4)
     (d / "bad.mp4").write_bytes(b"")
     opts = ("--chunking", "fixed")
     r = _run(ns, env, "process", str(d), "--out", str(tmp_path / "ray"), *opts, "--engine", "ray",

@@ -11,7 +11,8 @@ import pytest
 from traceforge.batch import plan
 from traceforge.shard import Shard, parse_shard
 from traceforge.store import PARTIAL, clean_partials
-from traceforge.synthetic.writers import write_video
+
+from scenetools import video_dir
 
 
 def _corpus(root: Path, n: int) -> Path:
@@ -67,10 +68,7 @@ def test_a_shard_cleans_only_its_own_staging(tmp_path):
 
 
 def test_two_shard_runs_make_the_whole_batch(small_clip, tmp_path):
-    d = tmp_path / "in"
-    d.mkdir()
-    for i in range(3):
-        write_video(d / f"v{i}.mp4", small_clip.rgb, small_clip.fps)
+    d = video_dir(tmp_path / "in", small_clip, 3)
     out = tmp_path / "out"
     owned = {i: [f"v{j}" for j in range(3) if Shard(i, 2).owns(f"v{j}")] for i in range(2)}
     for i in range(2):
