@@ -10,6 +10,7 @@ import subprocess
 import sys
 import tarfile
 import time
+from contextlib import contextmanager
 from io import BytesIO
 from pathlib import Path
 
@@ -109,6 +110,33 @@ class Server:
                 self.proc.kill()
                 self.proc.wait()
         self.log.close()
+
+    def __enter__(self) -> "Server":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+@contextmanager
+def server_on_store(kind: str, data: Path, config: Path, **kw):
+    """A :class:`Server` on SQLite (``kind`` "sqlite") or on a fresh PostgreSQL schema (skipped when
+    PostgreSQL is unreachable, dropped afterwards); yields ``(server, db_url or None)``."""
+    import pytest
+
+    url = None
+    if kind == "postgres":
+        why = pg_reason()
+        if why:
+            pytest.skip(why)
+        url = pg_schema_url()
+        kw["extra"] = [*kw.get("extra", []), "--db", url]
+    with Server(data, config, **kw) as srv:
+        yield srv, url
+    if url is not None:
+        from traceforge.workers.stores import open_store
+
+        open_store(data, url, init=False).drop_schema()  # type: ignore[attr-defined]
 
 
 def wait_job(client: httpx.Client, job_id: str, timeout: float = 60, until=TERMINAL) -> dict:

@@ -23,7 +23,7 @@ from schemathesis.checks import not_a_server_error
 from schemathesis.generation import GenerationMode
 from schemathesis.specs.openapi.checks import (content_type_conformance, response_headers_conformance,
                                                response_schema_conformance, status_code_conformance)
-from svc_helpers import TOKENS, Server, pg_reason, pg_schema_url, upload, wait_job
+from svc_helpers import TOKENS, server_on_store, upload, wait_job
 
 EXAMPLES = {GenerationMode.POSITIVE: 12, GenerationMode.NEGATIVE: 12}
 EXAMPLES_WITH_JOB = 12  # more per route, with the id of a real succeeded job in the path
@@ -53,21 +53,9 @@ class LoopbackSession(requests.Session):
 @pytest.fixture(scope="module", params=["sqlite", "postgres"])
 def fuzz_server(request, tmp_path_factory, clips):
     """A server with one worker, on SQLite or on a fresh PostgreSQL schema (skipped if unreachable)."""
-    extra, url = [], None
-    if request.param == "postgres":
-        why = pg_reason()
-        if why:
-            pytest.skip(why)
-        url = pg_schema_url()
-        extra = ["--db", url]
-    data = tmp_path_factory.mktemp(f"fuzz-{request.param}") / "data"
-    srv = Server(data, clips["cfg"], workers=1, extra=extra)
-    yield srv
-    srv.stop()
-    if url is not None:
-        from traceforge.workers.stores import open_store
-
-        open_store(data, url, init=False).drop_schema()  # type: ignore[attr-defined]
+    with server_on_store(request.param, tmp_path_factory.mktemp(f"fuzz-{request.param}") / "data", clips["cfg"],
+                         workers=1) as (srv, _):
+        yield srv
 
 
 @pytest.mark.timeout(BUDGET_S + 120)

@@ -20,10 +20,9 @@ IDLE_S = 1.5
 @pytest.fixture(scope="module")
 def idle_server(tmp_path_factory, clips):
     """A server with no workers and a short upload idle time."""
-    srv = Server(tmp_path_factory.mktemp("idle") / "data", clips["cfg"], workers=0,
-                 extra=["--upload-idle-s", str(IDLE_S)])
-    yield srv
-    srv.stop()
+    with Server(tmp_path_factory.mktemp("idle") / "data", clips["cfg"], workers=0,
+                extra=["--upload-idle-s", str(IDLE_S)]) as srv:
+        yield srv
 
 
 def _parts(data) -> list:

@@ -24,10 +24,9 @@ SLOW_HEADER = b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Slow: " + b"a" * 6
 
 @pytest.fixture(scope="module")
 def deadline_server(tmp_path_factory, clips):
-    srv = Server(tmp_path_factory.mktemp("slow") / "data", clips["cfg"], workers=0,
-                 extra=["--header-timeout-s", str(HEADER_TIMEOUT_S)])
-    yield srv
-    srv.stop()
+    with Server(tmp_path_factory.mktemp("slow") / "data", clips["cfg"], workers=0,
+                extra=["--header-timeout-s", str(HEADER_TIMEOUT_S)]) as srv:
+        yield srv
 
 
 def _open_files(pid: int) -> int:

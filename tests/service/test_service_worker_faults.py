@@ -8,27 +8,15 @@ import uuid
 
 import numpy as np
 import pytest
-from svc_helpers import Server, pg_reason, pg_schema_url, upload, wait_job
+from svc_helpers import server_on_store, upload, wait_job
 
 
 @pytest.fixture(scope="module", params=["sqlite", "postgres"])
 def store_server(request, tmp_path_factory, clips):
     """One worker, on SQLite or a fresh PostgreSQL schema; yields ``(server, db_url)``."""
-    extra, url = [], None
-    if request.param == "postgres":
-        why = pg_reason()
-        if why:
-            pytest.skip(why)
-        url = pg_schema_url()
-        extra = ["--db", url]
-    data = tmp_path_factory.mktemp(f"faults-{request.param}") / "data"
-    srv = Server(data, clips["cfg"], workers=1, extra=extra)
-    yield srv, url
-    srv.stop()
-    if url is not None:
-        from traceforge.workers.stores import open_store
-
-        open_store(data, url, init=False).drop_schema()  # type: ignore[attr-defined]
+    with server_on_store(request.param, tmp_path_factory.mktemp(f"faults-{request.param}") / "data", clips["cfg"],
+                         workers=1) as both:
+        yield both
 
 
 def _claimed_pid(client, job_id: str) -> str:
