@@ -62,5 +62,5 @@ def test_open_source_missing_and_unknown(tmp_path):
     (tmp_path / "x.json").write_text("{}")
     with pytest.raises(InputError, match=r"x\.json: not a supported input file"):
         open_source(tmp_path / "x.json")
-    write_images(tmp_path / "shots", np.zeros((2, 8, 8, 3), np.uint8))
+    write_images(tmp_path / "shots", np.zeros((2, 24, 24, 3), np.uint8))
     assert isinstance(open_source(tmp_path / "shots"), Source)

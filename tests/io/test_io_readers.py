@@ -41,7 +41,7 @@ def test_the_built_in_readers_in_detection_order():
 
 
 def test_a_new_format_is_one_registration(tmp_path, npyclip):
-    rgb = np.random.default_rng(0).integers(0, 255, (5, 12, 16, 3), dtype=np.uint8)
+    rgb = np.random.default_rng(0).integers(0, 255, (5, 24, 32, 3), dtype=np.uint8)
     (tmp_path / "deep").mkdir()
     with open(tmp_path / "deep" / "take.npyclip", "wb") as f:
         np.save(f, rgb)

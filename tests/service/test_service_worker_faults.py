@@ -71,8 +71,10 @@ def _ffv1(path, w: int, h: int, n: int = 8):
     return path
 
 
-@pytest.mark.parametrize("name,size", [("tiny.mp4", (2, 2)), ("dot.mkv", (1, 1)), ("strip.mov", (640, 8))])
+@pytest.mark.parametrize("name,size", [("tiny.mp4", (2, 2)), ("dot.mkv", (1, 1)), ("strip.mov", (640, 8)),
+                                       ("small.mkv", (20, 20))])
 def test_frames_too_small_fail_at_once(alice, tmp_path, name, size):
+    """20x20 used to reach the tracker and fail there with OpenCV's text, three times (transient)."""
     from traceforge.synthetic.writers import write_video
 
     w, h = size
@@ -83,7 +85,7 @@ def test_frames_too_small_fail_at_once(alice, tmp_path, name, size):
         _ffv1(path, w, h)
     job = wait_job(alice, upload(alice, path).json()["id"])
     assert job["status"] == "failed" and job["attempts"] == 1, job
-    assert job["error"] == f"{name}: frame too small ({w}x{h}; needs at least 16x16)", job["error"]
+    assert job["error"] == f"{name}: frame too small ({w}x{h}; needs at least 24x24)", job["error"]
 
 
 def test_too_short_says_what_a_chunk_needs(alice, tmp_path, clips):

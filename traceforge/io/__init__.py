@@ -24,8 +24,9 @@ from traceforge.io.sidecar import apply_sidecar, find_sidecar, parse_sidecar
 
 log = logging.getLogger(__name__)
 
-MIN_FRAME_SIDE = 16
-"""Smaller frames cannot be tracked; they are refused at open, as bad input (never retried)."""
+MIN_FRAME_SIDE = 24
+"""Smaller frames cannot be tracked (the dense flow runs at half the resolution, and OpenCV's DIS needs
+12 pixels there); they are refused at open, as bad input, never retried as a tracker error."""
 
 __all__ = ["InputError", "Reader", "Source", "detect_kind", "discover", "open_source", "readers"]
 
