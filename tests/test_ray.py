@@ -8,6 +8,7 @@ The nodes authenticate with a token made for the test and passed in the environm
 
 from __future__ import annotations
 
+import json
 import os
 import secrets
 import signal
@@ -49,7 +50,10 @@ def cluster(tmp_path_factory):
     if not _netns_ok(ns):
         pytest.skip("needs root for `ip netns` (Ray must run where only lo is up)")
     d = tmp_path_factory.mktemp("ray")
-    env = dict(os.environ, RAY_AUTH_TOKEN=secrets.token_hex(32), RAY_USAGE_STATS_ENABLED="0")
+    # A lost node is noticed in about 1.5 s instead of Ray's default of about 15 s.
+    env = dict(os.environ, RAY_AUTH_TOKEN=secrets.token_hex(32), RAY_USAGE_STATS_ENABLED="0",
+               RAY_health_check_period_ms="500", RAY_health_check_timeout_ms="500",
+               RAY_health_check_failure_threshold="3")
     common = ["--num-cpus", "1", "--object-store-memory", str(80 * 2**20), "--disable-usage-stats", "--block"]
     procs = []
     try:
@@ -60,9 +64,11 @@ def cluster(tmp_path_factory):
             procs.append(subprocess.Popen(["ip", "netns", "exec", ns, RAY, "start", *args, *common],
                                           stdout=open(log, "wb"), stderr=subprocess.STDOUT, env=env))
             _wait_for(log, procs[-1], f"ray {what}")
-        yield ns, env
+        yield ns, env, procs[1].pid
     finally:
         for p in reversed(procs):  # the second node, then the head; each stops its own raylet and workers
+            if p.poll() is not None:  # the fault test killed it
+                continue
             os.kill(p.pid, signal.SIGTERM)
             try:
                 p.wait(timeout=30)
@@ -84,18 +90,18 @@ def _run(ns: str | None, env: dict, *args: str) -> subprocess.CompletedProcess:
 
 
 def test_ray_batch_matches_jobs_2_and_resumes(cluster, scene, tmp_path):
-    ns, env = cluster
+    ns, env, _ = cluster
     seq = scene(width=160, height=120, n_frames=12, camera="orbit", object_motion=[(2, 10)], seed=7)
-    d = video_dir(tmp_path / "in", seq, 4)
+    d = video_dir(tmp_path / "in", seq, 3)
     (d / "bad.mp4").write_bytes(b"")
     opts = ("--chunking", "fixed")
     r = _run(ns, env, "process", str(d), "--out", str(tmp_path / "ray"), *opts, "--engine", "ray",
              "--address", f"127.0.0.1:{PORT}")
     assert r.returncode == 1, r.stdout + r.stderr  # the one bad input, alone
-    assert "4 of 5 inputs complete, 1 failed" in r.stdout and "file is empty" in r.stdout
+    assert "3 of 4 inputs complete, 1 failed" in r.stdout and "file is empty" in r.stdout
     jobs = _run(None, env, "process", str(d), "--out", str(tmp_path / "jobs"), *opts, "--jobs", "2")
     assert jobs.returncode == 1, jobs.stderr
-    for vid in ("v0", "v1", "v2", "v3", "bad"):
+    for vid in ("v0", "v1", "v2", "bad"):
         a = sorted(p.name for p in (tmp_path / "ray" / vid).iterdir())
         assert a == sorted(p.name for p in (tmp_path / "jobs" / vid).iterdir()), vid
         for name in a:
@@ -104,6 +110,50 @@ def test_ray_batch_matches_jobs_2_and_resumes(cluster, scene, tmp_path):
     stamp = (tmp_path / "ray" / "v0" / "manifest.json").stat().st_mtime_ns
     r2 = _run(ns, env, "process", str(d), "--out", str(tmp_path / "ray"), *opts, "--engine", "ray",
               "--address", f"127.0.0.1:{PORT}")
-    assert r2.returncode == 1 and r2.stdout.count("skipped") == 4, r2.stdout + r2.stderr
+    assert r2.returncode == 1 and r2.stdout.count("skipped") == 3, r2.stdout + r2.stderr
     assert (tmp_path / "ray" / "v0" / "manifest.json").stat().st_mtime_ns == stamp
     assert env["RAY_AUTH_TOKEN"] not in r.stdout + r.stderr + r2.stdout + r2.stderr
+
+
+def _ns_processes(ns: str) -> list:
+    import psutil
+
+    out = []
+    for pid in subprocess.run(["ip", "netns", "pids", ns], capture_output=True, text=True).stdout.split():
+        try:
+            out.append(psutil.Process(int(pid)))
+        except psutil.NoSuchProcess:
+            pass
+    return out
+
+
+def test_a_killed_worker_and_a_lost_node_lose_no_input(cluster, scene, tmp_path):
+    """Runs last: it takes the second node down. A Ray worker is killed mid-task, then the second node
+    (its raylet and workers, SIGKILL): the batch finishes on the head, every input done exactly once."""
+    import psutil
+
+    ns, env, node_pid = cluster
+    seq = scene(width=160, height=120, n_frames=24, camera="orbit", object_motion=[(4, 18)], seed=3)
+    d = video_dir(tmp_path / "in", seq, 4)
+    out = tmp_path / "out"
+    cmd = ["ip", "netns", "exec", ns, sys.executable, "-m", "traceforge", "process", str(d), "--out", str(out),
+           "--chunking", "fixed", "--engine", "ray", "--address", f"127.0.0.1:{PORT}"]
+    driver = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    deadline = time.time() + 120
+    victim = None
+    while victim is None and time.time() < deadline and driver.poll() is None:
+        busy = [p for p in _ns_processes(ns) if "ray::_task" in " ".join(p.cmdline())]
+        victim = busy[0] if busy else None
+        time.sleep(0.1)
+    assert victim is not None, "no task was seen running"
+    victim.kill()  # a worker process, mid-task
+    node = psutil.Process(node_pid)
+    for p in [*node.children(recursive=True), node]:  # the second node: its raylet and its workers
+        p.kill()
+    log, _ = driver.communicate(timeout=300)
+    assert driver.returncode == 0, log
+    assert "4 of 4 inputs complete" in log
+    for i in range(4):
+        m = json.loads((out / f"v{i}" / "manifest.json").read_text())
+        assert m["status"] == "done" and m["n_triplets"] == len(list((out / f"v{i}").glob("*.trace.npy")))
+    assert sorted(p.name for p in out.iterdir() if p.name != ".partial") == [f"v{i}" for i in range(4)]

@@ -27,6 +27,8 @@ def run_ray(todo: list, one: Callable, address: str | None, on_event: Callable[[
     """Run ``one(item, video_id=..., events=...)`` for every ``(item, video_id)`` of ``todo`` as Ray tasks."""
     from .deps import MissingDependency
 
+    if not todo:  # everything done already: no cluster to reach
+        return []
     try:
         import ray
         from ray.util.queue import Empty, Queue
@@ -37,9 +39,14 @@ def run_ray(todo: list, one: Callable, address: str | None, on_event: Callable[[
         # log_to_driver off: the workers' log lines would interleave with the progress bars
         ray.init(address=address, log_to_driver=False, include_dashboard=False, logging_level=logging.WARNING)
     try:
-        q = Queue()
+        from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+        # The queue lives on the driver's node: a worker node that dies must not take the progress with it.
+        here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
+        q = Queue(actor_options={"num_cpus": 0, "scheduling_strategy": here})
         task = ray.remote(num_cpus=num_cpus, max_retries=MAX_RETRIES)(_task)
-        pending = {task.remote(one, item, vid, q): (item, vid) for item, vid in todo}
+        events = _Events(q)
+        pending = {task.remote(one, item, vid, events): (item, vid) for item, vid in todo}
         results = []
         while pending:
             done, _ = ray.wait(list(pending), num_returns=1, timeout=0.2)
@@ -63,6 +70,19 @@ def _lost(item, video_id: str, e: BaseException):
     log.error("%s: its Ray task failed: %s", item, e)
     return InputResult(str(getattr(item, "source", item)), video_id, "failed",
                        reason=f"the Ray task failed after {MAX_RETRIES} retries ({type(e).__name__}); run again to retry")
+
+
+class _Events:
+    """The queue as a task sees it: a progress event that cannot be sent is dropped, never an input's failure."""
+
+    def __init__(self, q):
+        self.q = q
+
+    def put(self, ev: dict) -> None:
+        try:
+            self.q.put(ev, timeout=10)
+        except Exception as e:  # noqa: BLE001 - progress only
+            log.debug("progress event dropped: %s", e)
 
 
 def _task(one: Callable, item, video_id: str, events):
