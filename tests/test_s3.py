@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
@@ -112,7 +113,14 @@ def test_s3_to_s3_batch_isolates_bad_inputs_resumes_and_keeps_no_secret(s3_env, 
     fs.invalidate_cache()
     assert fs.info(f"{BUCKET}/out/a/manifest.json")["LastModified"] == stamp
     assert _manifest(fs, "rec")["status"] == "done"
-    for out in (r, r2, local):
+    # Exports and the report read the bucket's done folders.
+    tg = traceforge(s3_env, "export", "tracegen", f"s3://{BUCKET}/out/", "-o", str(tmp_path / "tg"), "--include-2d")
+    assert tg.returncode == 0, tg.stderr
+    assert json.loads(tg.stdout)["samples"] == sum(_manifest(fs, v)["n_triplets"] for v in ("a", "b", "rec"))
+    rep = traceforge(s3_env, "report", f"s3://{BUCKET}/out/", "-o", str(tmp_path / "r.html"))
+    assert rep.returncode == 0 and json.loads((tmp_path / "r.json").read_text())["videos"]["done"] == 3, rep.stderr
+    assert (tmp_path / "r.html.data" / "rec" / "manifest.json").exists()  # the page's links have their files
+    for out in (r, r2, local, tg, rep):
         assert SECRET not in out.stdout + out.stderr
     for p in fs.find(BUCKET):
         assert SECRET.encode() not in fs.cat_file(p), p
@@ -129,8 +137,6 @@ def test_missing_credentials_or_bucket_is_one_line(s3_env, bucket):
 
 
 def _json(fs, path: str) -> dict:
-    import json
-
     return json.loads(fs.cat_file(path))
 
 

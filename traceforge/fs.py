@@ -98,6 +98,28 @@ def fetch(fs, path: str, local: Path) -> None:
         fs.get_file(path, str(local))
 
 
+def mirror_done(url: str, local: Path) -> Path:
+    """Copy the folders under ``url`` (an OUT prefix, or one ``OUT/<video_id>``) that have a manifest
+    into ``local``; returns the local counterpart of ``url``. Folders without one are unfinished uploads."""
+    fs, root = open_url(url)
+    root = root.rstrip("/")
+    try:
+        if fs.isfile(f"{root}/{MANIFEST}"):
+            folders, dest = [root], local / root.rsplit("/", 1)[-1]
+        else:
+            folders, dest = sorted(p.rsplit("/", 1)[0] for p in fs.glob(f"{root}/*/{MANIFEST}")), local
+        for f in folders:
+            target = dest if f == root else dest / f.rsplit("/", 1)[-1]
+            fetch(fs, f, target)
+    except StorageError:
+        raise
+    except Exception as e:  # noqa: BLE001 - one line for the user
+        raise StorageError(explain(url, e)) from None
+    if not folders:
+        raise StorageError(f"{url}: no output folder with a manifest.json there")
+    return dest
+
+
 def upload_folder(local: Path, fs, path: str) -> None:
     """Publish a finished local video folder at ``path``: an earlier manifest removed first (so a crash
     in between leaves "not done", never an old manifest over new files), every file uploaded, files of an
