@@ -110,6 +110,25 @@ def test_a_slow_body_is_not_cut_by_the_header_deadline(deadline_server, clips):
     assert r.status_code == 202, r.text
 
 
+def test_connections_beyond_the_cap_get_503_until_the_deadline_frees_them(tmp_path, clips):
+    """--limit-concurrency 5: with 8 silent connections held, a request is 503; once the header
+    deadline has closed them, the same request is served."""
+    import socket
+
+    with Server(tmp_path / "data", clips["cfg"], workers=0,
+                extra=["--header-timeout-s", str(HEADER_TIMEOUT_S), "--limit-concurrency", "5"]) as srv:
+        held = [socket.create_connection(("127.0.0.1", srv.port), timeout=10) for _ in range(8)]
+        try:
+            time.sleep(0.3)
+            assert httpx.get(srv.url + "/healthz").status_code == 503
+            time.sleep(HEADER_TIMEOUT_S + 1)
+            assert all(s.recv(1) == b"" for s in held)  # closed by the server
+            assert httpx.get(srv.url + "/healthz").status_code == 200
+        finally:
+            for s in held:
+                s.close()
+
+
 @pytest.mark.parametrize("flag,value", [("--header-timeout-s", "0"), ("--limit-concurrency", "0"),
                                         ("--limit-concurrency", "lots")])
 def test_connection_settings_are_checked(tmp_path, flag, value):
