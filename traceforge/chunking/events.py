@@ -21,6 +21,10 @@ Two passes, so a video is never held in memory (see :func:`traceforge.pipeline.p
    otherwise. With a static camera the median flow is ~0, so every homography miss counts.
    The per-frame signal is the fraction of tracked points that move on their own.
 
+   Its cost is Lucas-Kanade's: a point around which no pixel changed is tracked on the finest
+   pyramid level only (:func:`grid_flow`; the same chunks), and above ``pair_fps``, when set, only
+   every other (or n-th) pair is measured, each still ``step_s`` apart (:class:`MotionMeter`).
+
 2. **Intervals** (:func:`find_events`): the signal is smoothed with a running median and thresholded
    with hysteresis (``high`` to start, ``low`` to continue); events closer than ``merge_gap_s`` merge,
    shorter than ``min_event_s`` are dropped; each is padded with ``pad_s`` of still context (the
@@ -59,6 +63,11 @@ def step_frames(cfg: EventConfig, fps: float) -> int:
     return max(1, int(round(cfg.step_s * fps)))
 
 
+def pair_stride(cfg: EventConfig, fps: float) -> int:
+    """Frames between measured pairs: about ``fps / pair_fps`` (at least 1; every frame when 0)."""
+    return max(1, int(round(fps / cfg.pair_fps))) if cfg.pair_fps > 0 else 1
+
+
 def _frames(seconds: float, fps: float, minimum: int = 0) -> int:
     return max(minimum, int(round(seconds * fps)))
 
@@ -91,11 +100,37 @@ def epipolar_distance(F: np.ndarray, p: np.ndarray, q: np.ndarray) -> np.ndarray
     return num / np.maximum(den, 1e-12)
 
 
+LK_WINDOW, LK_LEVELS = 15, 3  # a coarse level's window reaches 15 * 2**level px: 120 px at the top
+
+
+def grid_flow(a: np.ndarray, b: np.ndarray, p: np.ndarray, cfg: EventConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Points ``p`` of ``a`` found in ``b``, forward-backward checked -> (positions, ok).
+
+    A point around which no pixel changed (by more than ``still_diff`` within ``still_reach_px``) is
+    tracked on the finest level only: it has nothing to find on the coarse ones, and they are three
+    quarters of its work (with a camera at rest 40-50% of the points of the shared real clips). LK
+    treats each point by itself, so the other points' answers are those of one call with all.
+    """
+    kw = dict(back_from_p=False, iters=20, eps=0.03, min_eig=cfg.min_eig)
+    r = cfg.still_reach_px
+    if r <= 0:
+        return lk_fb(a, b, p, LK_WINDOW, LK_LEVELS, cfg.fb_max_px, **kw)
+    changed = (cv2.absdiff(a, b) > cfg.still_diff).astype(np.uint8)
+    changed = cv2.dilate(changed, cv2.getStructuringElement(cv2.MORPH_RECT, (2 * r + 1, 2 * r + 1)))
+    pi = np.round(p).astype(np.intp)
+    busy = changed[pi[:, 1], pi[:, 0]] > 0
+    q, ok = np.empty_like(p), np.zeros(len(p), bool)
+    for sel, levels in ((busy, LK_LEVELS), (~busy, 0)):
+        if sel.any():
+            q[sel], ok[sel] = lk_fb(a, b, p[sel], LK_WINDOW, levels, cfg.fb_max_px, **kw)
+    return q, ok
+
+
 def pair_motion(a: np.ndarray, b: np.ndarray, cfg: EventConfig) -> PairMotion:
     """Motion between grey images ``a`` and ``b`` (same size) that the camera does not explain."""
     h, w = a.shape
     p = _grid(w, h, cfg.grid_step)
-    q, ok = lk_fb(a, b, p, 15, 3, cfg.fb_max_px, back_from_p=False, iters=20, eps=0.03, min_eig=cfg.min_eig)
+    q, ok = grid_flow(a, b, p, cfg)
     ok &= np.all(np.isfinite(q), axis=1)
     p, q = p[ok], q[ok]
     n = len(p)
@@ -147,34 +182,67 @@ class MotionSignal:
 
 
 class MotionMeter:
-    """Streaming motion pass: ``push`` frames in order, then ``signal()``. Holds ``step`` grey images."""
+    """Streaming motion pass: ``push`` frames in order, then ``signal()``. Holds at most ``step`` grey
+    images.
+
+    Above ``pair_fps`` only every ``stride``-th frame's pair is measured (frames ``t - step .. t`` for
+    ``t = step, step + stride, ...``): each pair is still ``step`` frames apart, so the thresholds keep
+    their per-step meaning, and a frame not needed by any measured pair is not even converted to grey.
+    A frame between two measured ones takes the smaller of their moving fractions: what both pairs
+    around it say, so a flicker seen by one pair stays one sample wide for the running median to
+    drop (the larger would widen it past the median), and an event shrinks by at most a frame at
+    each end (its chunk still starts on a still frame: ``pad_s`` covers it).
+    """
 
     def __init__(self, cfg: EventConfig, fps: float):
         self.cfg = cfg
         self.fps = fps
         self.step = step_frames(cfg, fps)
-        self._recent: deque[np.ndarray] = deque(maxlen=self.step)
+        self.stride = pair_stride(cfg, fps)
+        self._recent: deque[tuple[int, np.ndarray]] = deque()  # (index, grey) still needed
         self._moving: list[float] = []
         self._n: list[int] = []
         self._flow: list[float] = []
+        self._last = -1  # index of the last measured pair's frame
         self._size = (0, 0)
 
+    def _needed(self, t: int) -> bool:
+        """Frame ``t`` is one end of a measured pair."""
+        return (t - self.step) % self.stride == 0 or t % self.stride == 0
+
     def push(self, rgb: np.ndarray) -> float:
+        t = len(self._moving)
+        self._moving.append(0.0)
+        self._n.append(0)
+        self._flow.append(0.0)
+        if not self._needed(t):
+            return 0.0
         g = work_gray(rgb, self.cfg.work_size)
         self._size = (g.shape[1], g.shape[0])
-        if len(self._recent) == self.step and self._recent[0].shape == g.shape:
-            m = pair_motion(self._recent[0], g, self.cfg)
-            self._moving.append(m.moving_frac)
-            self._n.append(m.n_points)
-            self._flow.append(m.median_flow)
-        else:
-            self._moving.append(0.0)
-            self._n.append(0)
-            self._flow.append(0.0)
-        self._recent.append(g)
-        return self._moving[-1]
+        while self._recent and self._recent[0][0] < t - self.step:
+            self._recent.popleft()
+        if t >= self.step and (t - self.step) % self.stride == 0:
+            if self._recent and self._recent[0][0] == t - self.step and self._recent[0][1].shape == g.shape:
+                m = pair_motion(self._recent[0][1], g, self.cfg)
+                self._moving[t], self._n[t], self._flow[t] = m.moving_frac, m.n_points, m.median_flow
+            self._fill(t)
+        self._recent.append((t, g))
+        return self._moving[t]
+
+    def _fill(self, t: int) -> None:
+        """Frames skipped since the last measured pair: the smaller moving fraction of the two pairs
+        around them; points and flow of the earlier one."""
+        lo = self._last
+        if lo >= 0:
+            m = min(self._moving[lo], self._moving[t])
+            for i in range(lo + 1, t):
+                self._moving[i], self._n[i], self._flow[i] = m, self._n[lo], self._flow[lo]
+        self._last = t
 
     def signal(self) -> MotionSignal:
+        lo = self._last  # frames after the last measured pair hold its values
+        for i in range(lo + 1, len(self._moving)) if lo >= 0 else ():
+            self._moving[i], self._n[i], self._flow[i] = self._moving[lo], self._n[lo], self._flow[lo]
         return MotionSignal(self.fps, self.step, np.array(self._moving, np.float64), np.array(self._n, np.int64),
                             np.array(self._flow, np.float64), self._size)
 
