@@ -24,7 +24,14 @@ pytest.importorskip("ray", reason="needs the ray extra: pip install 'traceforge[
 from scenetools import video_dir  # noqa: E402
 
 RAY = str(Path(sys.executable).with_name("ray"))
-PORT = 6379  # the namespace is the test's own: nothing else listens there
+PORT, S3_PORT = 6379, 5000  # the namespace is the test's own: nothing else listens there
+try:
+    import moto.server  # noqa: F401
+    import s3fs  # noqa: F401
+
+    S3 = True
+except ImportError:
+    S3 = False
 
 
 def _netns_ok(name: str) -> bool:
@@ -36,9 +43,9 @@ def _netns_ok(name: str) -> bool:
     return True
 
 
-def _wait_for(log: Path, proc: subprocess.Popen, what: str, timeout: float = 90) -> None:
+def _wait_for(log: Path, proc: subprocess.Popen, what: str, timeout: float = 90, ready: str = "block forever") -> None:
     deadline = time.time() + timeout
-    while "block forever" not in (log.read_text() if log.exists() else ""):
+    while ready not in (log.read_text() if log.exists() else ""):
         if proc.poll() is not None or time.time() > deadline:
             raise RuntimeError(f"{what} did not start:\n{log.read_text()[-2000:]}")
         time.sleep(0.2)
@@ -57,6 +64,16 @@ def cluster(tmp_path_factory):
     common = ["--num-cpus", "1", "--object-store-memory", str(80 * 2**20), "--disable-usage-stats", "--block"]
     procs = []
     try:
+        if S3:  # an S3 server beside the cluster, in its namespace; the nodes' workers get its address
+            env.update(AWS_ENDPOINT_URL=f"http://127.0.0.1:{S3_PORT}", AWS_ACCESS_KEY_ID="tf-ray-key",
+                       AWS_SECRET_ACCESS_KEY="tf-ray-secret", AWS_DEFAULT_REGION="us-east-1",
+                       AWS_EC2_METADATA_DISABLED="true", AWS_SHARED_CREDENTIALS_FILE="/nonexistent",
+                       AWS_CONFIG_FILE="/nonexistent")
+            log = d / "moto.log"
+            procs.append(subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m", "moto.server", "-H",
+                                           "127.0.0.1", "-p", str(S3_PORT)], stdout=open(log, "wb"),
+                                          stderr=subprocess.STDOUT, env=env))
+            _wait_for(log, procs[-1], "moto server", ready="Running on")
         for what, args in (("head", ["--head", "--port", str(PORT), "--include-dashboard", "false",
                                      "--temp-dir", str(d / "tmp")]),
                            ("node", ["--address", f"127.0.0.1:{PORT}"])):
@@ -64,7 +81,7 @@ def cluster(tmp_path_factory):
             procs.append(subprocess.Popen(["ip", "netns", "exec", ns, RAY, "start", *args, *common],
                                           stdout=open(log, "wb"), stderr=subprocess.STDOUT, env=env))
             _wait_for(log, procs[-1], f"ray {what}")
-        yield ns, env, procs[1].pid
+        yield ns, env, procs[-1].pid
     finally:
         for p in reversed(procs):  # the second node, then the head; each stops its own raylet and workers
             if p.poll() is not None:  # the fault test killed it
@@ -107,12 +124,28 @@ def test_ray_batch_matches_jobs_2_and_resumes(cluster, scene, tmp_path):
         for name in a:
             if name.endswith((".npy", ".npz", ".jpg")):  # JSON and manifests differ in timings only
                 assert (tmp_path / "ray" / vid / name).read_bytes() == (tmp_path / "jobs" / vid / name).read_bytes()
+    if S3:  # s3:// to s3:// on the two nodes: the same files again
+        _in_ns(ns, env, f"fs.mkdir('tfray'); fs.put({str(d)!r} + '/', 'tfray/in/', recursive=True)")
+        r3 = _run(ns, env, "process", "s3://tfray/in/", "--out", "s3://tfray/out/", *opts, "--engine", "ray",
+                  "--address", f"127.0.0.1:{PORT}")
+        assert r3.returncode == 1 and "3 of 4 inputs complete" in r3.stdout, r3.stdout + r3.stderr
+        _in_ns(ns, env, f"fs.get('tfray/out/', {str(tmp_path / 's3')!r} + '/', recursive=True)")
+        for vid in ("v0", "v1", "v2"):
+            for p in (tmp_path / "jobs" / vid).iterdir():
+                if p.name.endswith((".npy", ".npz", ".jpg")):
+                    assert (tmp_path / "s3" / vid / p.name).read_bytes() == p.read_bytes(), p.name
     stamp = (tmp_path / "ray" / "v0" / "manifest.json").stat().st_mtime_ns
     r2 = _run(ns, env, "process", str(d), "--out", str(tmp_path / "ray"), *opts, "--engine", "ray",
               "--address", f"127.0.0.1:{PORT}")
     assert r2.returncode == 1 and r2.stdout.count("skipped") == 3, r2.stdout + r2.stderr
     assert (tmp_path / "ray" / "v0" / "manifest.json").stat().st_mtime_ns == stamp
     assert env["RAY_AUTH_TOKEN"] not in r.stdout + r.stderr + r2.stdout + r2.stderr
+
+
+def _in_ns(ns: str, env: dict, code: str) -> None:
+    """Python with an s3fs client ``fs`` in the namespace (where the S3 server is)."""
+    subprocess.run(["ip", "netns", "exec", ns, sys.executable, "-c", f"import s3fs; fs = s3fs.S3FileSystem(); {code}"],
+                   check=True, env=env, timeout=60)
 
 
 def _ns_processes(ns: str) -> list:
@@ -125,6 +158,24 @@ def _ns_processes(ns: str) -> list:
         except psutil.NoSuchProcess:
             pass
     return out
+
+
+def _cmdline(p) -> str:
+    import psutil
+
+    try:
+        return " ".join(p.cmdline())
+    except psutil.Error:  # gone meanwhile
+        return ""
+
+
+def _kill(p) -> None:
+    import psutil
+
+    try:
+        p.kill()
+    except psutil.NoSuchProcess:  # already gone (the worker killed first may have been this node's)
+        pass
 
 
 def test_a_killed_worker_and_a_lost_node_lose_no_input(cluster, scene, tmp_path):
@@ -142,14 +193,14 @@ def test_a_killed_worker_and_a_lost_node_lose_no_input(cluster, scene, tmp_path)
     deadline = time.time() + 120
     victim = None
     while victim is None and time.time() < deadline and driver.poll() is None:
-        busy = [p for p in _ns_processes(ns) if "ray::_task" in " ".join(p.cmdline())]
+        busy = [p for p in _ns_processes(ns) if "ray::_task" in _cmdline(p)]
         victim = busy[0] if busy else None
         time.sleep(0.1)
     assert victim is not None, "no task was seen running"
-    victim.kill()  # a worker process, mid-task
+    _kill(victim)  # a worker process, mid-task
     node = psutil.Process(node_pid)
     for p in [*node.children(recursive=True), node]:  # the second node: its raylet and its workers
-        p.kill()
+        _kill(p)
     log, _ = driver.communicate(timeout=300)
     assert driver.returncode == 0, log
     assert "4 of 4 inputs complete" in log
