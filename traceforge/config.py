@@ -60,8 +60,8 @@ class EventConfig:
     """Frame pairs measured per second of video, about: above it only every ``round(fps / pair_fps)``-th
     frame's pair is measured (still ``step_s`` apart, so the thresholds keep their meaning) and the
     frames between take the smaller value of the pairs around them; 0 measures every frame. Off by
-    default: 15 on a 30 fps clip measures half the pairs (redkitchen_tum's pass 9.3 -> 5.4 s on a
-    loaded 2-core day; 03_blocks.mp4's chunks move by a frame), but a signal that flickers around
+    default: 15 on a 30 fps clip measures half the pairs, half the flow work (03_blocks.mp4's chunks
+    move by a frame), but a signal that flickers around
     the thresholds is sampled differently (redkitchen_tum's three events [1, 25), [60, 74),
     [135, 143) become two, [1, 24), [59, 74))."""
     grid_step: int = 8
@@ -75,8 +75,8 @@ class EventConfig:
     still_reach_px: int = 32
     """... and a point with no changed pixel within this many pixels (a box) is tracked on the finest
     pyramid level only, as nothing there moved (the same chunks on the four shared real clips;
-    03_blocks.mp4's pass, camera at rest, 10.7 -> 5.6 s on a loaded 2-core day); 0 tracks every
-    point on every level."""
+    a fifth less CPU a pair with a camera at rest: 03_blocks.mp4 16.7 -> 13.5 ms, none with a moving
+    one); 0 tracks every point on every level."""
     min_points: int = 30
     """A frame pair with fewer tracked points than this measures nothing (motion 0)."""
     ransac_px: float = 1.0

@@ -108,8 +108,9 @@ def grid_flow(a: np.ndarray, b: np.ndarray, p: np.ndarray, cfg: EventConfig) -> 
 
     A point around which no pixel changed (by more than ``still_diff`` within ``still_reach_px``) is
     tracked on the finest level only: it has nothing to find on the coarse ones, and they are three
-    quarters of its work (with a camera at rest 40-50% of the points of the shared real clips). LK
-    treats each point by itself, so the other points' answers are those of one call with all.
+    quarters of its work (with a camera at rest 40-50% of the points of the shared real clips, a
+    fifth of the pair's CPU). LK treats each point by itself, so the other points' answers are those
+    of one call with all.
     """
     kw = dict(back_from_p=False, iters=20, eps=0.03, min_eig=cfg.min_eig)
     r = cfg.still_reach_px
