@@ -107,38 +107,36 @@ def _run(ns: str | None, env: dict, *args: str) -> subprocess.CompletedProcess:
 
 
 def test_ray_batch_matches_jobs_2_and_resumes(cluster, scene, tmp_path):
+    """s3:// to s3:// (local folders without the s3 extra) on the two nodes: the same files as --jobs 2."""
     ns, env, _ = cluster
     seq = scene(width=160, height=120, n_frames=12, camera="orbit", object_motion=[(2, 10)], seed=7)
     d = video_dir(tmp_path / "in", seq, 3)
     (d / "bad.mp4").write_bytes(b"")
     opts = ("--chunking", "fixed")
-    r = _run(ns, env, "process", str(d), "--out", str(tmp_path / "ray"), *opts, "--engine", "ray",
-             "--address", f"127.0.0.1:{PORT}")
-    assert r.returncode == 1, r.stdout + r.stderr  # the one bad input, alone
-    assert "3 of 4 inputs complete, 1 failed" in r.stdout and "file is empty" in r.stdout
     jobs = _run(None, env, "process", str(d), "--out", str(tmp_path / "jobs"), *opts, "--jobs", "2")
     assert jobs.returncode == 1, jobs.stderr
-    for vid in ("v0", "v1", "v2", "bad"):
-        a = sorted(p.name for p in (tmp_path / "ray" / vid).iterdir())
-        assert a == sorted(p.name for p in (tmp_path / "jobs" / vid).iterdir()), vid
-        for name in a:
-            if name.endswith((".npy", ".npz", ".jpg")):  # JSON and manifests differ in timings only
-                assert (tmp_path / "ray" / vid / name).read_bytes() == (tmp_path / "jobs" / vid / name).read_bytes()
-    if S3:  # s3:// to s3:// on the two nodes: the same files again
+    got = tmp_path / "ray"
+    if S3:
         _in_ns(ns, env, f"fs.mkdir('tfray'); fs.put({str(d)!r} + '/', 'tfray/in/', recursive=True)")
-        r3 = _run(ns, env, "process", "s3://tfray/in/", "--out", "s3://tfray/out/", *opts, "--engine", "ray",
-                  "--address", f"127.0.0.1:{PORT}")
-        assert r3.returncode == 1 and "3 of 4 inputs complete" in r3.stdout, r3.stdout + r3.stderr
-        _in_ns(ns, env, f"fs.get('tfray/out/', {str(tmp_path / 's3')!r} + '/', recursive=True)")
-        for vid in ("v0", "v1", "v2"):
-            for p in (tmp_path / "jobs" / vid).iterdir():
-                if p.name.endswith((".npy", ".npz", ".jpg")):
-                    assert (tmp_path / "s3" / vid / p.name).read_bytes() == p.read_bytes(), p.name
-    stamp = (tmp_path / "ray" / "v0" / "manifest.json").stat().st_mtime_ns
-    r2 = _run(ns, env, "process", str(d), "--out", str(tmp_path / "ray"), *opts, "--engine", "ray",
-              "--address", f"127.0.0.1:{PORT}")
+    src, out = ("s3://tfray/in/", "s3://tfray/out/") if S3 else (str(d), str(got))
+    ray_args = ("process", src, "--out", out, *opts, "--engine", "ray", "--address", f"127.0.0.1:{PORT}")
+    r = _run(ns, env, *ray_args)
+    assert r.returncode == 1, r.stdout + r.stderr  # the one bad input, alone
+    assert "3 of 4 inputs complete, 1 failed" in r.stdout and "file is empty" in r.stdout
+    if S3:
+        _in_ns(ns, env, f"fs.get('tfray/out/', {str(got)!r} + '/', recursive=True)")
+    for vid in ("v0", "v1", "v2", "bad"):
+        names = sorted(p.name for p in (got / vid).iterdir())
+        assert names == sorted(p.name for p in (tmp_path / "jobs" / vid).iterdir()), vid
+        for name in names:
+            if name.endswith((".npy", ".npz", ".jpg")):  # JSON and manifests differ in timings only
+                assert (got / vid / name).read_bytes() == (tmp_path / "jobs" / vid / name).read_bytes(), name
+    before = (got / "v0" / "manifest.json").read_bytes()
+    r2 = _run(ns, env, *ray_args)
     assert r2.returncode == 1 and r2.stdout.count("skipped") == 3, r2.stdout + r2.stderr
-    assert (tmp_path / "ray" / "v0" / "manifest.json").stat().st_mtime_ns == stamp
+    if S3:
+        _in_ns(ns, env, f"fs.get_file('tfray/out/v0/manifest.json', {str(got / 'v0' / 'manifest.json')!r})")
+    assert (got / "v0" / "manifest.json").read_bytes() == before  # not redone (its timings would differ)
     assert env["RAY_AUTH_TOKEN"] not in r.stdout + r.stderr + r2.stdout + r2.stderr
 
 
