@@ -38,7 +38,7 @@ def raw_arrays(clip: Clip, t0: int, tracks: Tracks, uvz: np.ndarray, poses: np.n
     """``raw.npz``: frames, every per-point array of the tracks (uv, vis, and any added later), uvz_ref,
     cam_from_ref (relative to the triplet's reference frame)."""
     T, N = tracks.vis.shape
-    raw: dict[str, np.ndarray] = {"frames": clip.indices[t0:].astype(np.int64)}
+    raw: dict[str, np.ndarray] = {"frames": clip.indices[t0:t0 + T].astype(np.int64)}
     for name, v in vars(tracks).items():
         if isinstance(v, np.ndarray) and v.shape[:2] == (T, N):
             raw[name] = v.astype(np.float32) if v.dtype.kind == "f" else v
@@ -74,7 +74,7 @@ def make_triplet(clip: Clip, info: SourceInfo, cfg: Config, q: int, t0: int, tra
         "source": str(info.path),
         "chunk": int(ch.index),
         "query": int(q),
-        "frames": [f, int(ch.end)],
+        "frames": [f, int(clip.indices[t0 + n - 1]) + 1],  # to the chunk's end, or the horizon
         "ref_frame": f,
         "chunk_frames": [int(ch.start), int(ch.end)],
         "fps": float(clip.fps),

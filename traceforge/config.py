@@ -41,6 +41,10 @@ class ChunkConfig:
     query_min_frames: int = 8
     """A query frame ``f`` after the chunk's start makes a triplet only while ``end - f`` is at least this
     many frames (the chunk's first frame always makes one)."""
+    horizon: int = 128
+    """Frames each query frame's grid is tracked for, at most (the reference traces 128 frames into
+    the future): a triplet's trace spans ``[f, min(end, f + horizon))``, and a long chunk costs in
+    proportion to its length, not its square (:mod:`traceforge.tracking.schedule`); 0: to the chunk's end."""
     context_frames: int = 16
     """Frames after a chunk's end decoded with it and given to camera backends that look beyond the
     chunk (colmap: more parallax for a chunk in which the camera moves little); 0: the chunk alone."""
@@ -167,6 +171,11 @@ class TrackConfig:
     """A reference re-alignment that moves a point further than this is rejected, pixels."""
     max_patch_error: float = 20.0
     """Mean absolute patch difference (0-255) against the reference above which a point is occluded."""
+    max_fps: float = 0.0
+    """Track a chunk at most this many frames a second (every k-th frame plus the query frames; the
+    frames between take the straight line between their tracked neighbours,
+    :mod:`traceforge.tracking.schedule`); 0 tracks every frame. Off by default: at 15 fps fr1_rpy's
+    fast turns lose delta_avg 0.718 -> 0.676, at 10 fps 0.559."""
     # The "flowlk" tracker (the CPU default; see traceforge.tracking.flowlk).
     work_size: int = 640
     """flowlk: long side, pixels, of the working resolution (larger inputs are tracked shrunk; positions
@@ -227,6 +236,12 @@ class TrackConfig:
     model_outlier_px: float = 3.0
     """flowlk: RANSAC threshold of the motion model's homography and residual scale of the mesh's
     affine fits, working pixels."""
+    share_px: float = 1.0
+    """flowlk: a later query grid's point within this many working pixels of a point of an earlier
+    grid, seen in its frame on the static layer and held there by its own texture or an exact map,
+    takes that point's track (offset through its affine map) instead of being tracked again
+    (:mod:`traceforge.tracking._share`: with a camera at rest every background point of a later
+    grid); 0 tracks every grid by itself."""
     model_reach_px: float = 20.0
     """flowlk: softening distance, working pixels, of the inverse-square weights that spread pinned
     points' residuals from the homography to their neighbours."""

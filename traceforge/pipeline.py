@@ -32,10 +32,12 @@ from .config import Config, ConfigError, to_dict
 from .instructions import write_instructions
 from .io import open_source
 from .io.prefetch import prefetch
+from .memory import prefetch_depth, release_freed
 from .registry import CHUNKERS, UnknownBackend, chunker_names
 from .store import VideoWriter
 from .tracking import pick_tracker
-from .triplets import local_frames, slice_cameras, slice_tracks, stacked_queries
+from .tracking.schedule import track_chunk
+from .triplets import local_frames, slice_cameras, slice_tracks
 from .types import Cameras, Chunk, Clip, Frame, SourceInfo, TripletResult
 
 log = logging.getLogger(__name__)
@@ -67,14 +69,17 @@ def query_points(clip: Clip, cfg: Config) -> np.ndarray:
 
 def process_clip(clip: Clip, info: SourceInfo, cfg: Config, tracker, camera, no_camera_reason: str | None,
                  timer: StageTimer, should_cancel: Callable[[], bool] | None = None) -> list[TripletResult]:
-    """One chunk: one tracker call for the grids of all its query frames, depth and poses once, then
-    one triplet per query frame (:mod:`traceforge.triplets`, :mod:`traceforge.assemble`). The cancel
-    check runs between the stages too, so a cancel waits for one stage, not a whole chunk."""
+    """One chunk: its query frames' grids tracked together (in windows of ``chunk.horizon`` frames,
+    :mod:`traceforge.tracking.schedule`), depth and poses once, then one triplet per query frame
+    (:mod:`traceforge.triplets`, :mod:`traceforge.assemble`), each over at most ``chunk.horizon``
+    frames. The cancel check runs between the stages too, so a cancel waits for one stage, not a
+    whole chunk."""
     frames = local_frames(clip.chunk, cfg)
     clip.queries = tuple(frames)
     grid = query_points(clip, cfg)
     t0 = time.perf_counter()
-    tracks = tracker.track(clip, stacked_queries(grid, frames))
+    tracks = track_chunk(tracker, clip, grid, frames, cfg)
+    release_freed()  # the tracker's per-frame data, back before the camera stage allocates its own
     t0 = timer.add("track", t0)
     _check_cancel(should_cancel)
     cams = camera.estimate(clip, tracks, info.K) if camera is not None else Cameras(ok=False, reason=no_camera_reason)
@@ -83,7 +88,9 @@ def process_clip(clip: Clip, info: SourceInfo, cfg: Config, tracker, camera, no_
     out = []
     n = len(grid)
     for q, t in enumerate(frames):
-        out.append(make_triplet(clip, info, cfg, q, t, slice_tracks(tracks, q, n, t), slice_cameras(cams, q, n, t)))
+        e = len(clip.frames) if cfg.chunk.horizon <= 0 else min(len(clip.frames), t + cfg.chunk.horizon)
+        out.append(make_triplet(clip, info, cfg, q, t, slice_tracks(tracks, q, n, t, e),
+                                slice_cameras(cams, q, n, t, e)))
     timer.add("lift", t0)
     return out
 
@@ -157,10 +164,11 @@ def process_input(
         n_chunks = 0
         saw_depth = False
         decoded, first = [0], [0]
+        ahead = prefetch_depth(info.width, info.height)
         t0 = time.perf_counter()
 
         def first_pass():  # the event chunker's motion pass (its time is the "events" stage)
-            streams.append(_timed(prefetch(source.frames()), None, first, should_cancel))
+            streams.append(_timed(prefetch(source.frames(), ahead), None, first, should_cancel))
             return streams[-1]
 
         chunks, chunking = plan_chunks(info, cfg, first_pass)
@@ -169,7 +177,7 @@ def process_input(
         if chunking["method"] == "events" and not chunks:
             clips: Iterable[Clip] = ()  # nothing moved: no second pass
         else:
-            frames = _timed(prefetch(source.frames()), timer, decoded, should_cancel)
+            frames = _timed(prefetch(source.frames(), ahead), timer, decoded, should_cancel)
             clips = iter_clips(frames, chunks, info.fps, cfg.chunk.min_frames, cfg.chunk.context_frames)
             streams += [clips, frames]
         for clip in clips:
@@ -192,6 +200,8 @@ def process_input(
                 progress({"event": "chunk", "video_id": video_id, "chunk": n_chunks, "mode": results[0].mode,
                           "triplets": len(results), "n_3d": sum(r.mode == "3d" for r in results),
                           "frames": [clip.chunk.start, clip.chunk.end], "n_frames": info.n_frames})
+            clip = results = frames3 = r = None  # the chunk's frames and arrays (views keep them alive) ...
+            release_freed()  # ... back to the system before the next chunk (traceforge.memory)
         note = _check_outcome(path, info, n_chunks, saw_depth, max(decoded[0], first[0]), chunking["method"],
                               cfg.chunk.min_frames)
         return writer.publish_video(

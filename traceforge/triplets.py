@@ -38,15 +38,16 @@ def stacked_queries(grid: np.ndarray, local_frames: list[int]) -> np.ndarray:
     return np.concatenate([np.column_stack([np.full(len(grid), t, np.float64), grid]) for t in local_frames])
 
 
-def slice_tracks(tracks: Tracks, q: int, n: int, t0: int) -> Tracks:
-    """Query q's tracks: frames ``t0..`` and columns ``q*n .. (q+1)*n`` of every (T, N, ...) array."""
+def slice_tracks(tracks: Tracks, q: int, n: int, t0: int, t1: int | None = None) -> Tracks:
+    """Query q's tracks: frames ``t0..t1`` (default: to the end) and columns ``q*n .. (q+1)*n`` of
+    every (T, N, ...) array."""
     T, N = tracks.vis.shape
     cols = slice(q * n, (q + 1) * n)
     cut = {}
     for f in dataclasses.fields(tracks):
         v = getattr(tracks, f.name)
         if isinstance(v, np.ndarray) and v.shape[:2] == (T, N):
-            cut[f.name] = v[t0:, cols]
+            cut[f.name] = v[t0:t1, cols]
     return dataclasses.replace(tracks, **cut)  # keeps the class and every other field
 
 
@@ -61,14 +62,16 @@ def rebase_cameras(cams: Cameras, t0: int) -> np.ndarray:
     return out
 
 
-def slice_cameras(cams: Cameras, q: int, n: int, t0: int) -> Cameras:
-    """The chunk's cameras as seen from query q's frame t0 (same K, scale and sources)."""
+def slice_cameras(cams: Cameras, q: int, n: int, t0: int, t1: int | None = None) -> Cameras:
+    """The chunk's cameras as seen from query q's frame t0, frames ``t0..t1`` (default: to the
+    end; same K, scale and sources)."""
     if not cams.ok:
         return cams
-    pd = None if cams.point_depth is None else cams.point_depth[t0:, q * n:(q + 1) * n]
-    depth = None if cams.depth is None else cams.depth[t0:]
-    rs = None if cams.row_rotvec is None else cams.row_rotvec[t0:]  # per frame, in that frame's own camera
-    return dataclasses.replace(cams, cam_from_ref=rebase_cameras(cams, t0), depth=depth, point_depth=pd, row_rotvec=rs)
+    pd = None if cams.point_depth is None else cams.point_depth[t0:t1, q * n:(q + 1) * n]
+    depth = None if cams.depth is None else cams.depth[t0:t1]
+    rs = None if cams.row_rotvec is None else cams.row_rotvec[t0:t1]  # per frame, in that frame's own camera
+    return dataclasses.replace(cams, cam_from_ref=rebase_cameras(cams, t0)[:None if t1 is None else t1 - t0],
+                               depth=depth, point_depth=pd, row_rotvec=rs)
 
 
 def pose_missing(cams: Cameras) -> bool:

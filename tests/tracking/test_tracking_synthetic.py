@@ -150,10 +150,12 @@ def test_tracks_do_not_depend_on_the_query_order(hard):
 
 def test_queries_from_several_frames_share_the_clip_cache(hard):
     """(N, 3) queries (t, u, v): a grid started at frame 16 gives the same tracks as tracking the
-    clip cut at frame 16, and the second grid reuses the flow the first one computed."""
+    clip cut at frame 16, and the second grid reuses the flow the first one computed. (With
+    ``share_px`` 0: a later grid's point on an earlier one's track rides on it, tests/tracking/test_share.py.)"""
     seq, q, clip, gt = hard
     clip = Clip(chunk=clip.chunk, frames=clip.frames, depth=None, indices=clip.indices, fps=clip.fps)
     cfg = Config()
+    cfg.track.share_px = 0.0
     tracker = TRACKERS.create("flowlk", cfg)
     tracker.track(clip, q)
     store = FrameStore.of(clip, work_scale((W, H), cfg.track.work_size), cfg.track.flow_scale,

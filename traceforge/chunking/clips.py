@@ -59,13 +59,18 @@ def iter_clips(frames: Iterable[Frame], chunks: Iterable[Chunk], fps: float, min
         if pending and f.index >= min(c.start for c in pending):
             buf[f.index] = f
         done = [c for c in pending if f.index >= c.end - 1 + context]
+        ready = []
         for c in done:
             pending.remove(c)
             last_end = max(last_end, c.end)
-            yield _clip(c, [buf[i] for i in range(c.start, c.end)], fps, _after(buf, c.end, c.end + context))
+            ready.append(_clip(c, [buf[i] for i in range(c.start, c.end)], fps, _after(buf, c.end, c.end + context)))
+        # Frames no pending chunk needs are dropped before the chunk is handed on, not after its
+        # processing: a 720p chunk's frames held twice were a third of the pipeline's peak memory.
         keep_from = min([c.start for c in pending] + ([nxt.start] if nxt is not None else [n]))
         for i in [i for i in buf if i < keep_from]:
             del buf[i]
+        while ready:  # popped: the generator holds no chunk it has handed on
+            yield ready.pop(0)
     for c in pending:
         end = min(c.end, n)
         if end < c.end and (end - c.start < min_frames or end <= last_end):

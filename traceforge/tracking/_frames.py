@@ -62,9 +62,11 @@ class FrameStore:
     def grey(self, t: int) -> np.ndarray:
         """uint8 grey frame t at the working resolution."""
         if t not in self._grey:
-            g = gray_frames(self.clip)[t]
-            if self.scale < 1.0:
+            if self.scale < 1.0:  # one frame at a time: the clip's full-size grey frames are not kept
+                g = cv2.cvtColor(self.clip.frames[t], cv2.COLOR_RGB2GRAY)  # as gray_frames converts
                 g = cv2.resize(g, None, fx=self.scale, fy=self.scale, interpolation=cv2.INTER_AREA)
+            else:
+                g = gray_frames(self.clip)[t]
             self._grey[t] = g
         return self._grey[t]
 
@@ -77,11 +79,14 @@ class FrameStore:
         return self._blur[t]
 
     def planes_stack(self, t: int) -> np.ndarray:
-        """(H, W, 3) float32: :meth:`blurred` frame t and its gradient (:func:`._planes.stack`)."""
+        """(H, W, 3) float32: :meth:`blurred` frame t and its gradient (:func:`._planes.stack`). Only
+        the latest frame's is kept: it is read only in its own frame, and at 12 bytes a working
+        pixel a chunk's worth was the largest of the tracker's caches (280 MB for 100 frames at
+        640x360)."""
         if t not in self._grad:
             from ._planes import stack
 
-            self._grad[t] = stack(self.blurred(t))
+            self._grad = {t: stack(self.blurred(t))}
         return self._grad[t]
 
     def flow(self, a: int, b: int) -> np.ndarray:

@@ -60,7 +60,7 @@ import numpy as np
 from ..config import Config
 from ..registry import TRACKERS
 from ..types import Clip, Tracks
-from . import _layers, _looks, _mesh, _patch, _planes, _refind
+from . import _layers, _looks, _mesh, _patch, _planes, _refind, _share
 from ._frames import FrameStore, to_source, to_work, work_scale
 from ._state import State, layer_labels
 
@@ -125,16 +125,20 @@ class FlowLKTracker:
         st = State(T, N)
         st.layers = {int(r): _layers.Layers(N, outlier_px=c.model_outlier_px) for r in np.unique(qt)}
         st.sort_neighbours(q, qt)
+        self._share = sh = _share.Shared(N, c.share_px)
         for t in range(T):
-            new = np.flatnonzero(qt == t)
-            st.P[t, new], st.vis[t, new], st.conf[t, new] = q[new], True, 1.0
-            st.last_seen[new] = t
-            act = np.flatnonzero(qt < t)
+            act = np.flatnonzero((qt < t) & ~sh.on)
             if len(act):
                 self._step(fs, t, act, qt, q, st)
                 _mesh.mesh_affine(self.cfg, st, t, act, qt, q)
                 held = act[st.pinned(t, c.pinned_conf)[act]]
                 st.A_pin[held] = st.A[held]
+                sh.fill(st, t, qt)
+            new = np.flatnonzero(qt == t)
+            if len(new) and t > 0:
+                sh.begin(st, t, new, q, qt, *self._sources(st, t, qt, q))
+            st.P[t, new], st.vis[t, new], st.conf[t, new] = q[new], True, 1.0
+            st.last_seen[new] = t
         uv = to_source(st.P, s)
         inside = self._inside(st.P)
         uv[~inside] = np.nan
@@ -162,8 +166,10 @@ class FlowLKTracker:
         pin1 = self._pinned(m1) & known
         st.P[t, act[pin1]], st.A[act[pin1]] = m1.pos[pin1], A_f[pin1]
         st.vis[t, act[pin1]], st.conf[t, act[pin1]] = True, np.clip(m1.score[pin1], 0, 1)
+        self._share.fill(st, t, qt)  # derived points whose source pinned count in their layers' fits
+        dp = np.flatnonzero(self._share.on & (qt < t) & st.pinned(t, c.pinned_conf))
         for r in np.unique(qt[act]):
-            on = act[pin1 & (qt[act] == r)]
+            on = np.union1d(act[pin1 & (qt[act] == r)], dp[qt[dp] == r])
             lay = st.layers[r]
             lay.fit(t, q, st.P[t], on)
             _planes.follow(lay, fs, int(r), t, q, qt == r)
@@ -265,6 +271,15 @@ class FlowLKTracker:
         st.vis[t, k] = seen
         st.last_seen[k[seen]] = t
         st.conf[t, k] = np.where(pin2, np.clip(m2.score, 0, 1), c.carried_conf) * seen
+
+    def _sources(self, st: State, t: int, qt: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Every point's layer label and whether it is held in frame t by its own texture or by its
+        grid's exact static map (:func:`._looks.exact_grids`): what a derived point's source needs
+        (:mod:`._share`)."""
+        labels = layer_labels(st, qt)
+        pinned = st.pinned(t, self.cfg.pinned_conf)
+        exact = _looks.exact_grids(st, t, qt, q, labels, pinned)
+        return labels, pinned | (np.isin(qt, list(exact)) & st.vis[t])
 
     def _may_come_back(self, st: State, t: int, idx: np.ndarray, qt: np.ndarray, labels: np.ndarray,
                        exact: set[int]) -> np.ndarray:

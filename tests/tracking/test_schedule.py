@@ -1,0 +1,96 @@
+"""How a chunk's grids are tracked over its frames (:mod:`traceforge.tracking.schedule`): a bounded
+horizon keeps a long chunk's cost linear in its length, and a tracking rate fills the frames
+between tracked ones, both against the synthetic scene's exact tracks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from traceforge import geometry as geo
+from traceforge.config import Config
+from traceforge.registry import TRACKERS
+from traceforge.tracking.schedule import track_chunk, tracked_frames, windows
+from traceforge.types import Chunk, Clip
+
+W, H = 320, 240
+
+
+class Counting:
+    """The real tracker, counting the point-frames it is asked to track (its cost)."""
+
+    def __init__(self, name: str, cfg: Config):
+        self.inner, self.point_frames, self.calls = TRACKERS.create(name, cfg), 0, 0
+
+    def track(self, clip, queries):
+        T = len(clip.frames)
+        self.point_frames += int(np.sum(T - np.asarray(queries)[:, 0]))
+        self.calls += 1
+        return self.inner.track(clip, queries)
+
+
+def test_windows_cover_each_query_once_to_its_horizon():
+    for T, stride, h in ((300, 5, 128), (48, 5, 128), (1000, 5, 64), (97, 1, 10)):
+        qf = list(range(0, T - 8, stride))
+        ws = windows(qf, T, h)
+        seen = [i for _, _, qs in ws for i in qs]
+        assert seen == list(range(len(qf)))  # each query in exactly one window, in order
+        for a, b, qs in ws:
+            assert all(a <= qf[i] and b >= min(T, qf[i] + h) for i in qs)
+        per_frame = np.zeros(T, int)
+        for a, b, _ in ws:
+            per_frame[a:b] += 1
+        assert per_frame.max() <= 3
+    assert windows([0, 5, 10], 48, 128) == [(0, 48, [0, 1, 2])]  # no longer than the horizon: as before
+    assert windows([0, 5, 10], 48, 0) == [(0, 48, [0, 1, 2])]
+
+
+def test_a_long_chunk_costs_in_proportion_to_its_length(scene):
+    """One long event (a given segment of 60 and of 120 frames, a grid every 5 frames): with the
+    horizon at 16 frames the tracker's point-frames grow about 2x with the chunk (measured 2.10x;
+    tracked to the chunk's end they grow 4.1x), and each grid's trace stops at its horizon."""
+    seq = scene(width=W, height=H, n_frames=120, camera="orbit", object_motion=[(10, 110)], seed=5)
+    g = geo.grid_points(W, H, 20)
+    cost, unbounded, h = {}, {}, 16
+    for L in (60, 120):
+        clip = Clip(chunk=Chunk(0, 0, L), frames=seq.rgb[:L], depth=None, indices=np.arange(L), fps=seq.fps)
+        qf = list(range(0, L - 8, 5))
+        cfg = Config()
+        cfg.chunk.horizon = h
+        t = Counting("lk", cfg)
+        tr = track_chunk(t, clip, g, qf, cfg)
+        cost[L], unbounded[L] = t.point_frames, 400 * sum(L - f for f in qf)
+        for i in (0, 3, len(qf) - 1):
+            f, cols = qf[i], slice(i * 400, (i + 1) * 400)
+            assert not tr.vis[f + h:, cols].any() and np.isnan(tr.uv[f + h:, cols]).all()
+            assert not tr.vis[:f, cols].any() and tr.vis[f, cols].all()
+            assert tr.vis[f:f + h, cols].mean() > 0.5
+    assert cost[120] / cost[60] <= 2.2, cost
+    assert unbounded[120] / unbounded[60] >= 3.5, unbounded  # what the horizon saves
+
+
+def test_tracking_rate_fills_the_frames_between(scene):
+    """A 30 fps chunk tracked at 15 fps: every second frame and the query frames are tracked, the
+    rest are the straight line between them; against the exact tracks the filled frames stay
+    within a fraction of a pixel of the tracked ones' error (measured median 0.09 px against 0.06)."""
+    T = 48
+    seq = scene(width=W, height=H, n_frames=T, camera="orbit", object_motion=[(6, 20), (28, 42)], seed=3)
+    assert seq.fps == 30
+    g = geo.grid_points(W, H, 20)
+    clip = Clip(chunk=Chunk(0, 0, T), frames=seq.rgb, depth=None, indices=np.arange(T), fps=seq.fps)
+    frames = tracked_frames(T, 30.0, 15.0, np.array([0, 5]))
+    assert list(frames[:5]) == [0, 2, 4, 5, 6] and frames[-1] == T - 1
+    assert len(tracked_frames(T, 30.0, 0.0, np.array([0]))) == T
+    cfg = Config()
+    cfg.track.max_fps = 15.0
+    t = Counting("flowlk", cfg)
+    tr = track_chunk(t, clip, g, [0], cfg)
+    assert t.point_frames == 400 * len(tracked_frames(T, 30.0, 15.0, np.array([0])))
+    gt = seq.ground_truth_tracks(g)
+    err = np.linalg.norm(np.nan_to_num(tr.uv, nan=1e6) - gt["uv"], axis=-1)
+    both = tr.vis & gt["vis"]
+    filled = np.setdiff1d(np.arange(T), frames)
+    e_fill, e_track = np.median(err[filled][both[filled]]), np.median(err[frames][both[frames]])
+    assert e_fill <= 0.5 and e_fill <= e_track + 0.25, (e_fill, e_track)
+    assert (tr.vis == gt["vis"]).mean() >= 0.9
+    assert np.array_equal(tr.uv[0], g.astype(np.float32)) and tr.vis[0].all()
