@@ -16,7 +16,7 @@ from .openapi_responses import file_responses, responses
 
 router = APIRouter(prefix="/v1", tags=["results"])
 
-# A triplet file is "<field>.<ext>" (rgb.jpg, trace.npy, raw.npz) or "json": no slashes, no "..".
+# A triplet file is "<field>.<ext>" (rgb.jpg, trace.npy, chunk_raw.npz) or "json": no slashes, no "..".
 _FILE_RE = re.compile(r"[A-Za-z0-9_]+(\.[A-Za-z0-9_]+)*")
 _MEDIA = {".jpg": "image/jpeg", ".png": "image/png", ".json": "application/json", ".npy": "application/octet-stream",
           ".npz": "application/octet-stream"}
@@ -67,8 +67,8 @@ def manifest(request: Request, job_id: str, owner: str = Depends(current_owner))
 @router.get("/jobs/{job_id}/chunks/{k}/{file}", response_class=FileResponse, openapi_extra=_FILE_HEADERS,
             responses=file_responses(_FILE_CONTENT),
             summary="one file of chunk k's first triplet (reference frame = the chunk's start), which also "
-                    "carries the chunk's extras: rgb.jpg, depth.png, trace.npy, valid.npy, raw.npz, json, "
-                    "start.jpg, mid.jpg, end.jpg, previews")
+                    "carries the chunk's extras: rgb.jpg, depth.png, trace.npy, valid.npy, json, "
+                    "chunk_raw.npz (the chunk's raw arrays), start.jpg, mid.jpg, end.jpg, previews")
 def chunk_file(request: Request, job_id: str, k: int = Path(ge=0, le=10_000_000), file: str = Path(max_length=64),
                owner: str = Depends(current_owner)) -> Response:
     _check_name(file)
@@ -84,7 +84,7 @@ def chunk_file(request: Request, job_id: str, k: int = Path(ge=0, le=10_000_000)
 @router.get("/jobs/{job_id}/triplets/{key}/{file}", response_class=FileResponse, openapi_extra=_FILE_HEADERS,
             responses=file_responses(_FILE_CONTENT),
             summary="one file of the triplet with this key (as the manifest lists it): rgb.jpg, depth.png, "
-                    "trace.npy, valid.npy, raw.npz or json")
+                    "trace.npy, valid.npy or json (and the chunk's files on its first triplet)")
 def triplet_file(request: Request, job_id: str, key: str = Path(max_length=96), file: str = Path(max_length=64),
                  owner: str = Depends(current_owner)) -> Response:
     _check_name(file)

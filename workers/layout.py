@@ -30,7 +30,7 @@ from typing import Any
 ARCHIVE = "archive.tar"
 RESULT_INFO = "result.json"
 # traceforge.schema is the contract's light module (no numpy/cv2), so the API may import it
-from traceforge.schema import MANIFEST, TRIPLET_FILES, read_manifest
+from traceforge.schema import CHUNK_FILES, MANIFEST, TRIPLET_FILES, read_manifest
 
 
 @dataclass(frozen=True)
@@ -132,13 +132,10 @@ class TornAttempt(RuntimeError):
     """An attempt folder disagrees with its own manifest or archive; it is never published."""
 
 
-# Files every triplet of the storage contract has (depth.png only with depth; previews are optional).
-CHUNK_FILES = TRIPLET_FILES
-
 
 def verify_attempt(attempt_dir: Path, video_id: str) -> None:
     """Check, just before publishing, that ``attempt_dir`` is whole: every triplet key of every chunk
-    in its manifest has its files, and ``archive.tar`` (as ``result.json`` describes it) holds exactly the folder's files at
+    in its manifest has its files (and each chunk's first triplet the chunk's raw arrays), and ``archive.tar`` (as ``result.json`` describes it) holds exactly the folder's files at
     their sizes. Raises :class:`TornAttempt` naming what is missing (e.g. files removed under a worker).
 
     Reads tar headers and directory entries only, so it is cheap enough to run while the store holds
@@ -157,8 +154,10 @@ def verify_attempt(attempt_dir: Path, video_id: str) -> None:
     keys = [key for chunk in manifest.get("chunks", []) for key in chunk.get("triplets", [])]
     if sorted(keys) != sorted(t.get("key") for t in manifest.get("triplets", [])):
         raise TornAttempt("attempt is incomplete: its manifest's chunks and triplets disagree")
-    for key in keys:
-        missing = [f for f in TRIPLET_FILES if f"{key}.{f}" not in files]
+    firsts = {chunk["triplets"][0] for chunk in manifest.get("chunks", []) if chunk.get("triplets")}
+    for key in keys:  # every triplet's files, and a chunk's own (its raw arrays) on its first triplet
+        need = TRIPLET_FILES + (CHUNK_FILES if key in firsts else ())
+        missing = [f for f in need if f"{key}.{f}" not in files]
         if missing:
             raise TornAttempt(f"attempt is incomplete: triplet {key} lacks {', '.join(missing)}")
     archive = attempt_dir / ARCHIVE

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from traceforge.workers.jobs import QUEUED, RUNNING, WorkerInfo
-from traceforge.workers.layout import CHUNK_FILES, JobPaths, TornAttempt, finish_attempt, publish, verify_attempt
+from traceforge.schema import CHUNK_FILES, TRIPLET_FILES
+from traceforge.workers.layout import JobPaths, TornAttempt, finish_attempt, publish, verify_attempt
 
 W = WorkerInfo("w", "h", 1)
 
@@ -32,8 +33,8 @@ def test_claim_numbers_keep_counting_across_retries(store, new_job):
 
 
 def _attempt(tmp_path, video_id: str = "clip", n_chunks: int = 2):
-    """A small but complete attempt folder, as the pipeline leaves it (contract v2: two triplets per
-    chunk, the chunk's extra on its first), made publishable."""
+    """A small but complete attempt folder, as the pipeline leaves it (contract v3: two triplets per
+    chunk, the chunk's raw arrays and an extra on its first), made publishable."""
     work = tmp_path / "attempts" / "1"
     folder = work / video_id
     folder.mkdir(parents=True)
@@ -41,7 +42,7 @@ def _attempt(tmp_path, video_id: str = "clip", n_chunks: int = 2):
     for k in range(n_chunks):
         keys = [f"{video_id}-{k:04d}-{f:06d}" for f in (16 * k, 16 * k + 5)]
         for key in keys:
-            for f in (*CHUNK_FILES, "start.jpg") if key == keys[0] else CHUNK_FILES:
+            for f in (*TRIPLET_FILES, *CHUNK_FILES, "start.jpg") if key == keys[0] else TRIPLET_FILES:
                 path = folder / f"{key}.{f}"
                 if f == "trace.npy":
                     np.save(path, np.zeros((400, 32, 3), np.float32))
@@ -62,24 +63,27 @@ def test_whole_attempt_passes_and_publishes(tmp_path):
     verify_attempt(work, "clip")
     publish(work, tmp_path / "result", "clip")
     with tarfile.open(tmp_path / "result" / "archive.tar") as tar:
-        assert len(tar.getnames()) == 2 * (2 * len(CHUNK_FILES) + 1) + 1
+        assert len(tar.getnames()) == 2 * (2 * len(TRIPLET_FILES) + len(CHUNK_FILES) + 1) + 1
 
 
 @pytest.mark.parametrize("tear,needle", [
     ("before_archive", "triplet clip-0000-000000 lacks trace.npy"),
     ("later_triplet", "triplet clip-0001-000021 lacks json"),
+    ("chunk_raw", "triplet clip-0001-000016 lacks chunk_raw.npz"),
     ("manifest_disagrees", "chunks and triplets disagree"),
     ("after_archive", "archive and files disagree on clip-0000-000000.start.jpg"),
     ("archive_cut", "archive's size differs"),
 ])
 def test_torn_attempt_is_refused(tmp_path, tear, needle):
     work, folder = _attempt(tmp_path)
-    if tear in ("before_archive", "later_triplet", "manifest_disagrees"):
+    if tear in ("before_archive", "later_triplet", "chunk_raw", "manifest_disagrees"):
         manifest = json.loads((folder / "manifest.json").read_text())
         if tear == "before_archive":
             (folder / "clip-0000-000000.trace.npy").unlink()
         elif tear == "later_triplet":
             (folder / "clip-0001-000021.json").unlink()
+        elif tear == "chunk_raw":  # a chunk's own file, on its first triplet only
+            (folder / "clip-0001-000016.chunk_raw.npz").unlink()
         else:
             manifest["triplets"].pop()
             (folder / "manifest.json").write_text(json.dumps(manifest))
