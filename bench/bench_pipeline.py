@@ -15,7 +15,7 @@ Beside it, in this process, the same clip is decoded with the pipeline's own rea
 * the stage table (the manifest's ``timings_s``: events, decode, track, camera, lift, instructions,
   write) and the events stage's own real-time factor;
 * chunks, triplets (3D) and the chunk frame ranges;
-* the peak RSS of that ``process`` child alone (``os.wait4``'s ``ru_maxrss``).
+* the peak RSS of that ``process`` child alone (its own ``VmHWM``, read as it exits).
 
 With ``--repeat N`` the times are the best of N runs (the wall time's median is shown too) and the
 peak RSS the largest.
@@ -52,25 +52,36 @@ def decode(path: Path) -> tuple[float, int, float]:
         src.close()
 
 
+# The child's own peak, written as it exits: the kernel's ru_maxrss (wait4, getrusage) carries the
+# parent's resident size at fork across exec (a 2.4 GB test process made a tiny clip read 2.4 GB),
+# while /proc/self/status's VmHWM belongs to the address space the exec made.
+_CHILD = """import atexit, os, runpy, sys
+def _peak():
+    with open(os.environ["TRACEFORGE_BENCH_PEAK"], "w") as f:
+        f.write(next(line.split()[1] for line in open("/proc/self/status") if line.startswith("VmHWM")))
+atexit.register(_peak)
+sys.argv = ["traceforge"] + sys.argv[1:]
+runpy.run_module("traceforge", run_name="__main__")
+"""
+
+
 def process(path: Path, out: Path, sets: list[str]) -> tuple[float, int, dict]:
     """One ``traceforge process`` child: wall seconds, its peak RSS in bytes, the manifest."""
-    cmd = [sys.executable, "-m", "traceforge", "process", str(path), "--out", str(out)]
+    cmd = [sys.executable, "-c", _CHILD, "process", str(path), "--out", str(out)]
     for s in sets:
         cmd += ["--set", s]
-    log = out.with_suffix(".log")
+    log, peak = out.with_suffix(".log"), out.with_suffix(".peak")
     t0 = time.perf_counter()
     with open(log, "w") as f:
-        child = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT)
-        # wait4, not wait: the rusage of this child alone (RUSAGE_CHILDREN would keep the max of all).
-        _, status, usage = os.wait4(child.pid, 0)
-        child.returncode = os.waitstatus_to_exitcode(status)
+        child = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT,
+                               env=dict(os.environ, TRACEFORGE_BENCH_PEAK=str(peak)))
     wall = time.perf_counter() - t0
     if child.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} exited {child.returncode}:\n{log.read_text()[-2000:]}")
     manifests = list(out.glob("*/manifest.json"))
     if len(manifests) != 1:
         raise RuntimeError(f"expected one manifest under {out}, found {len(manifests)}")
-    return wall, usage.ru_maxrss * 1024, json.loads(manifests[0].read_text())  # ru_maxrss: KiB on Linux
+    return wall, int(peak.read_text()) * 1024, json.loads(manifests[0].read_text())  # VmHWM: kB
 
 
 def bench_clip(path: Path, tmp: Path, sets: list[str], repeat: int) -> dict:

@@ -47,10 +47,10 @@ def test_windows_cover_each_query_once_to_its_horizon():
 
 def test_a_long_chunk_costs_in_proportion_to_its_length(scene):
     """One long event (a given segment of 60 and of 120 frames, a grid every 5 frames): with the
-    horizon at 16 frames the tracker's point-frames grow about 2x with the chunk (measured 2.10x;
-    tracked to the chunk's end they grow 4.1x), and each grid's trace stops at its horizon."""
-    seq = scene(width=W, height=H, n_frames=120, camera="orbit", object_motion=[(10, 110)], seed=5)
-    g = geo.grid_points(W, H, 20)
+    horizon at 16 frames the tracker's point-frames grow about 2x with the chunk (measured 2.15x;
+    tracked to the chunk's end they grow 3.9x), and each grid's trace stops at its horizon."""
+    seq = scene(width=W // 2, height=H // 2, n_frames=120, camera="orbit", object_motion=[(10, 110)], seed=5)
+    g = geo.grid_points(W // 2, H // 2, 20)
     cost, unbounded, h = {}, {}, 16
     for L in (60, 120):
         clip = Clip(chunk=Chunk(0, 0, L), frames=seq.rgb[:L], depth=None, indices=np.arange(L), fps=seq.fps)
@@ -65,7 +65,7 @@ def test_a_long_chunk_costs_in_proportion_to_its_length(scene):
             assert not tr.vis[f + h:, cols].any() and np.isnan(tr.uv[f + h:, cols]).all()
             assert not tr.vis[:f, cols].any() and tr.vis[f, cols].all()
             assert tr.vis[f:f + h, cols].mean() > 0.5
-    assert cost[120] / cost[60] <= 2.2, cost
+    assert cost[120] / cost[60] <= 2.2, cost  # measured 2.15 (the first and last windows are shorter)
     assert unbounded[120] / unbounded[60] >= 3.5, unbounded  # what the horizon saves
 
 
