@@ -31,7 +31,9 @@ def _libc_trim():
 
 
 def release_freed() -> None:
-    """Collect unreachable objects and hand the allocator's free memory back to the system."""
+    """Collect unreachable objects and hand the allocator's free memory back to the system. The
+    collection is needed: a tracker's frame store and its clip refer to each other, and without it
+    03_blocks.mp4's last chunk peaked at 1.5 GB instead of 1.2."""
     gc.collect()
     trim = _libc_trim()
     if trim:
