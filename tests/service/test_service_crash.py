@@ -1,4 +1,4 @@
-"""Workers SIGKILLed mid-job (10 kills over 20 jobs): ``serve`` restarts them, leases expire, every job
+"""Workers SIGKILLed mid-job (6 kills over 12 jobs): ``serve`` restarts them, leases expire, every job
 still ends ``succeeded`` exactly once with one complete archive, and no attempt folder survives."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import httpx
 import pytest
 from svc_helpers import Server, check_archive, upload
 
-N_JOBS, N_KILLS = 20, 10
+N_JOBS, N_KILLS = 12, 6  # 20 and 10 took 66-73 s of a CI run that must stay under 20 minutes
 
 
 def _ppid(pid: int) -> int | None:

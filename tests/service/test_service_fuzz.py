@@ -25,8 +25,9 @@ from schemathesis.specs.openapi.checks import (content_type_conformance, respons
                                                response_schema_conformance, status_code_conformance)
 from svc_helpers import TOKENS, server_on_store, upload, wait_job
 
-EXAMPLES = {GenerationMode.POSITIVE: 12, GenerationMode.NEGATIVE: 12}
-EXAMPLES_WITH_JOB = 12  # more per route, with the id of a real succeeded job in the path
+# 12 of each made 374 requests a store in 30 s of a CI run that must stay under 20 minutes.
+EXAMPLES = {GenerationMode.POSITIVE: 8, GenerationMode.NEGATIVE: 8}
+EXAMPLES_WITH_JOB = 8  # more per route, with the id of a real succeeded job in the path
 BUDGET_S = 150.0
 REQUEST_TIMEOUT_S = 10.0
 # Changing a real job would end the runs that use its id; those routes get random ids only.
