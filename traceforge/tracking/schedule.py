@@ -42,8 +42,9 @@ def tracked_frames(T: int, fps: float, max_fps: float, query_frames: np.ndarray)
     return np.unique(np.concatenate([np.arange(0, T, k), np.asarray(query_frames, np.int64), [T - 1]]))
 
 
-def sub_clip(clip: Clip, frames: np.ndarray) -> Clip:
-    """The clip's frames ``frames`` as a clip of their own (a fresh cache: its neighbours differ)."""
+def sub_clip(clip: Clip, frames: np.ndarray | slice) -> Clip:
+    """The clip's frames ``frames`` (indices, or a slice: views, no copy of a window's frames) as a
+    clip of their own (a fresh cache: its neighbours differ)."""
     return dataclasses.replace(
         clip, frames=clip.frames[frames], depth=None if clip.depth is None else clip.depth[frames],
         indices=clip.indices[frames], times=None if clip.times is None else clip.times[frames],
@@ -116,7 +117,7 @@ def track_chunk(tracker, clip: Clip, grid: np.ndarray, query_frames: list[int], 
     conf = np.zeros((T, Q * n), np.float32)
     name = ""
     for a, b, qs in wins:
-        part = sub_clip(clip, np.arange(a, b))
+        part = sub_clip(clip, slice(a, b))
         tr = track_at_rate(tracker, part, stacked_queries(grid, [query_frames[i] - a for i in qs]), cfg.track.max_fps)
         name = tr.tracker
         for k, i in enumerate(qs):
