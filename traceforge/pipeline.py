@@ -37,7 +37,7 @@ from .registry import CHUNKERS, UnknownBackend, chunker_names
 from .store import VideoWriter
 from .tracking import pick_tracker
 from .tracking.schedule import track_chunk
-from .triplets import local_frames, slice_cameras, slice_tracks
+from .triplets import local_frames, slice_cameras, slice_tracks, trace_end
 from .types import Cameras, Chunk, Clip, Frame, SourceInfo, TripletResult
 
 log = logging.getLogger(__name__)
@@ -88,7 +88,7 @@ def process_clip(clip: Clip, info: SourceInfo, cfg: Config, tracker, camera, no_
     out = []
     n = len(grid)
     for q, t in enumerate(frames):
-        e = len(clip.frames) if cfg.chunk.horizon <= 0 else min(len(clip.frames), t + cfg.chunk.horizon)
+        e = trace_end(t, len(clip.frames), cfg.chunk.horizon)
         out.append(make_triplet(clip, info, cfg, q, t, slice_tracks(tracks, q, n, t, e),
                                 slice_cameras(cams, q, n, t, e)))
     timer.add("lift", t0)

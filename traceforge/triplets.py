@@ -33,6 +33,12 @@ def query_frames(chunk: Chunk, cc: ChunkConfig) -> list[int]:
     return [s] + [f for f in range(s + cc.query_stride, e, cc.query_stride) if e - f >= cc.query_min_frames]
 
 
+def trace_end(f: int, T: int, horizon: int) -> int:
+    """The end (exclusive, clip index) of query frame f's trace in a clip of T frames: the clip's end,
+    or ``chunk.horizon`` frames after f (0: no horizon)."""
+    return T if horizon <= 0 else min(T, f + horizon)
+
+
 def stacked_queries(grid: np.ndarray, local_frames: list[int]) -> np.ndarray:
     """(Q * N, 3) rows ``(t, u, v)``: the grid at each query frame t (clip index), query after query."""
     return np.concatenate([np.column_stack([np.full(len(grid), t, np.float64), grid]) for t in local_frames])

@@ -29,7 +29,7 @@ import math
 import numpy as np
 
 from ..config import Config
-from ..triplets import stacked_queries
+from ..triplets import stacked_queries, trace_end
 from ..types import Clip, Tracks
 
 
@@ -122,7 +122,7 @@ def track_chunk(tracker, clip: Clip, grid: np.ndarray, query_frames: list[int], 
         name = tr.tracker
         for k, i in enumerate(qs):
             f = query_frames[i]
-            e = min(b, f + cfg.chunk.horizon)
+            e = trace_end(f, b, cfg.chunk.horizon)
             cols, mine = slice(i * n, (i + 1) * n), slice(k * n, (k + 1) * n)
             uv[f:e, cols], vis[f:e, cols], conf[f:e, cols] = tr.uv[f - a:e - a, mine], tr.vis[f - a:e - a, mine], \
                 tr.conf[f - a:e - a, mine]
