@@ -6,6 +6,7 @@ the static-camera clips, where a background point's patch that nothing covers mu
 
 from __future__ import annotations
 
+import functools
 import logging
 
 import cv2
@@ -41,11 +42,21 @@ def end_frame(vis: np.ndarray) -> int:
     return int(np.flatnonzero(vis.sum(1) >= 0.1 * vis.shape[1]).max())
 
 
-def score_fr1_rpy(folder, name: str, step: int = WINDOW) -> list[dict]:
+@functools.lru_cache(maxsize=1)
+def fr1_rpy(folder) -> tuple[np.ndarray, TumGroundTruth]:
+    """The clip's frames and its ground truth, read once for every test here: the ground truth's
+    per-frame z-buffers cost most of these tests' time (a second of it per 3 frames) and are the
+    same for every tracker and window."""
     src = open_source(folder)  # as the pipeline reads it: the sidecar's distortion removed
     frames = np.stack([f.rgb for f in src.frames()])
     gt = TumGroundTruth(folder, src.info.K, np.asarray(src.info.extra["dist_removed"]))
     src.close()
+    frames.flags.writeable = False
+    return frames, gt
+
+
+def score_fr1_rpy(folder, name: str, step: int = WINDOW) -> list[dict]:
+    frames, gt = fr1_rpy(folder)
     q = geo.grid_points(frames.shape[2], frames.shape[1], 20)
     rows = []
     for a, b, clip in chunks(frames, step):

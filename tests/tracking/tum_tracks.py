@@ -33,6 +33,14 @@ def read_poses(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return v[:, 0], T
 
 
+def _rigid(T: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Points (N, 3) through the 4x4 rigid map ``T``, column by column: for a few hundred thousand
+    points 7 ms against 80 ms for ``p @ R.T`` (a 3-wide matrix product, which a threaded BLAS under
+    load turns into contention)."""
+    R, t = T[:3, :3], T[:3, 3]
+    return np.stack([p[:, 0] * R[i, 0] + p[:, 1] * R[i, 1] + p[:, 2] * R[i, 2] + t[i] for i in range(3)], 1)
+
+
 def _at(times: np.ndarray, poses: np.ndarray, t: np.ndarray) -> np.ndarray:
     i = np.clip(np.searchsorted(times, t), 1, len(times) - 1)
     i = np.where(np.abs(times[i - 1] - t) < np.abs(times[i] - t), i - 1, i)
@@ -68,7 +76,7 @@ class TumGroundTruth:
             z = cv2.imread(str(self.depth_files[t]), cv2.IMREAD_UNCHANGED).astype(np.float64).ravel() / 5000.0
             ok = z > 0
             cam = np.concatenate([self._rays[ok] * z[ok, None], z[ok, None]], 1)
-            world = cam @ self.c2w_depth[t][:3, :3].T + self.c2w_depth[t][:3, 3]
+            world = _rigid(self.c2w_depth[t], cam)
             uv, zc = self._project(world, t)
             zb = np.full(self.h * self.w, np.inf)
             for du in (0, 1):  # splat to the 4 surrounding pixels so the cloud leaves no pinholes
@@ -81,10 +89,10 @@ class TumGroundTruth:
         return self._zbuf[t]
 
     def _project(self, world: np.ndarray, t: int) -> tuple[np.ndarray, np.ndarray]:
-        w2c = np.linalg.inv(self.c2w_rgb[t])
-        cam = world @ w2c[:3, :3].T + w2c[:3, 3]
+        cam = _rigid(np.linalg.inv(self.c2w_rgb[t]), world)
         with np.errstate(divide="ignore", invalid="ignore"):
-            uv = (cam[:, :2] / cam[:, 2:]) @ self.K[:2, :2].T + self.K[:2, 2]
+            x, y, K = cam[:, 0] / cam[:, 2], cam[:, 1] / cam[:, 2], self.K
+            uv = np.stack([K[0, 0] * x + K[0, 1] * y + K[0, 2], K[1, 0] * x + K[1, 1] * y + K[1, 2]], 1)
         return uv, cam[:, 2]
 
     def tracks(self, ref: int, end: int, queries: np.ndarray) -> dict:
@@ -96,7 +104,7 @@ class TumGroundTruth:
         z = zr[vi, ui]
         has = z > 0
         cam = np.concatenate([(queries - self.K[:2, 2]) / np.diag(self.K)[:2] * z[:, None], z[:, None]], 1)
-        world = cam @ self.c2w_rgb[ref][:3, :3].T + self.c2w_rgb[ref][:3, 3]
+        world = _rigid(self.c2w_rgb[ref], cam)
         T, N = end - ref, len(queries)
         uv = np.zeros((T, N, 2))
         vis = np.zeros((T, N), bool)
