@@ -70,11 +70,11 @@ def jpeg_bytes(rgb: np.ndarray, quality: int = 95, max_side: int = 0) -> bytes:
     if max_side and max(h, w) > max_side:
         s = max_side / max(h, w)
         rgb = cv2.resize(rgb, (max(1, round(w * s)), max(1, round(h * s))), interpolation=cv2.INTER_AREA)
-    # Optimised Huffman tables and progressive scans: the same DCT coefficients, so the same decoded
-    # pixels, in about 12% fewer bytes (720p, quality 95).
+    # Optimised Huffman tables: the same DCT coefficients, so the same decoded pixels, in 10% fewer
+    # bytes (720p, quality 95: 290 against 321 KB, 14 against 4 ms). Progressive scans saved 3% more
+    # (281 KB) but took 40 ms a frame: 2 s of 03_blocks.mp4's 62 triplets.
     ok, buf = cv2.imencode(".jpg", cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR),
-                           [cv2.IMWRITE_JPEG_QUALITY, int(quality), cv2.IMWRITE_JPEG_OPTIMIZE, 1,
-                            cv2.IMWRITE_JPEG_PROGRESSIVE, 1])
+                           [cv2.IMWRITE_JPEG_QUALITY, int(quality), cv2.IMWRITE_JPEG_OPTIMIZE, 1])
     if not ok:
         raise ValueError("JPEG encoding failed")
     return buf.tobytes()
