@@ -300,6 +300,16 @@ class CameraConfig:
     """Read depth at the depth image's own time stamp when it differs from the colour's (TUM): the
     sensor backend maps each colour ray through the camera motion between the two, interpolated
     from its own first-pass poses."""
+    max_rotation_disagreement_deg: float = 0.25
+    """RGB-only cameras (colmap): over a chunk's frame steps, the 90th percentile of the degrees by which
+    the camera's rotation disagrees with the image motion (the better of a rotation-only homography,
+    allowed the angle the step subtends at the scene, and an essential matrix) may be at most this, else
+    the chunk is 2D. Measured (docs/colmap.md): -0.17-0.12 on apple.mp4 and 7-Scenes redkitchen's right
+    chunks, 0.32-0.76 on wrong fr1_rpy chunks."""
+    max_depth_vs_points: float = 0.06
+    """RGB-only cameras (colmap): the largest median relative difference between a query frame's dense
+    depth and the triangulated points it sees; beyond it that frame's triplet is 2D. Measured: 1.6-4.6 %
+    on redkitchen, 6.6-32 % on fr1_rpy's wrong depth maps (23-71 % AbsRel against the sensor)."""
 
 
 @dataclass

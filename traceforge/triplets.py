@@ -73,6 +73,9 @@ def slice_cameras(cams: Cameras, q: int, n: int, t0: int, t1: int | None = None)
     end; same K, scale and sources)."""
     if not cams.ok:
         return cams
+    why = cams.quality.get("query_2d", {}).get(str(t0))  # the backend's verdict on this query frame alone
+    if why:
+        return dataclasses.replace(cams, ok=False, reason=why)
     pd = None if cams.point_depth is None else cams.point_depth[t0:t1, q * n:(q + 1) * n]
     depth = None if cams.depth is None else cams.depth[t0:t1]
     rs = None if cams.row_rotvec is None else cams.row_rotvec[t0:t1]  # per frame, in that frame's own camera

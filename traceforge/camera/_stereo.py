@@ -6,7 +6,8 @@ the matching score is zero-mean normalised cross-correlation over a box window (
 the cost is independent of the window size). Scores are averaged over the neighbours, the best plane
 wins, a parabola through its neighbours refines it below one plane step. A pixel is kept when the
 winning score is high, the reference patch is textured, and at least two neighbours (or the only
-one) individually agree with the winner within one plane step (multi-view consistency).
+one) individually agree with the winner within one plane step (multi-view consistency), and it agrees
+with the median of its 5x5 neighbourhood (isolated mismatches and thin fringes go).
 Runs at half resolution; the result is upsampled (nearest) to full resolution. Invalid -> 0.
 """
 
@@ -17,6 +18,12 @@ import numpy as np
 
 
 _OUTSIDE = -1000.0  # warp fill value; images are in [0, 1]
+# A valid pixel whose inverse depth is off the median of its 5x5 neighbourhood (invalid pixels count as
+# 0, so a pixel in a mostly empty neighbourhood goes too) by more than this fraction is dropped. Measured
+# on 7-Scenes redkitchen against its registered sensor depth (tests/camera/test_colmap_real.py): the
+# winner-take-all map's mismatches (often with one usable neighbour, so no multi-view vote) took the mean
+# AbsRel of a chunk's depth.png to 12.5 % at a median error of 3 %; with this, 9 %, keeping 91 % of it.
+_MEDIAN_TOL = 0.05
 
 
 def _box(x, r):
@@ -88,6 +95,10 @@ def plane_sweep(ref: np.ndarray, nbrs: list[np.ndarray], K: np.ndarray, nbr_from
     need = min(2, len(bs))
     valid = (sb >= cc.stereo_min_score) & (agree >= need) & (best > 0) & (best < D - 1)
     valid &= np.sqrt(var_a) >= cc.stereo_min_texture
+    depth[~valid] = 0.0
+    inv_d = np.where(valid, 1.0 / np.maximum(depth, 1e-12), 0).astype(np.float32)
+    med = cv2.medianBlur(inv_d, 5)
+    valid &= (med > 0) & (np.abs(inv_d - med) <= _MEDIAN_TOL * med)
     depth[~valid] = 0.0
     full = cv2.resize(depth, (W, H), interpolation=cv2.INTER_NEAREST)
     sc = cv2.resize(np.where(valid, sb, 0).astype(np.float32), (W, H), interpolation=cv2.INTER_NEAREST)

@@ -21,6 +21,7 @@ from ..backend_config import ColmapConfig
 from ..config import Config
 from ..registry import CAMERAS
 from ..types import Cameras, Clip, SourceInfo, Tracks
+from ._checks import check_query_depth, check_query_poses, median_depth, rotation_disagreement
 
 log = logging.getLogger(__name__)
 
@@ -108,12 +109,22 @@ class ColmapBackend:
             poses, good, reg = register_frames(tracks, poses, good, Kest, cls["X_ref"], cls["static"], c)
             q["frame_reproj_px_between"] = reg
         q["registered_frac"] = float(good.mean())
+        # The rotations against the image motion between consecutive frames' grid tracks (_checks.py).
+        z_med = np.array([median_depth(poses[t], pts) if good[t] else np.nan for t in range(T)])
+        dis = rotation_disagreement(tracks.uv, tracks.vis, poses, good, Kest, np.nan_to_num(z_med, nan=1.0),
+                                    c.ransac_px)
+        if np.isfinite(dis).sum() >= 5:
+            q["rotation_disagreement_p90_deg"] = round(float(np.nanpercentile(dis, 90)), 3)
 
         gates = []
         if q["registered_frac"] < c.min_registered:
             gates.append(f"camera pose found for only {q['registered_frac']:.0%} of frames (needs {c.min_registered:.0%})")
         if q.get("ba_reproj_px") is None or q["ba_reproj_px"] > c.max_ba_reproj_px:
             gates.append(f"reprojection error {q.get('ba_reproj_px')} px > {c.max_ba_reproj_px} px")
+        if q.get("rotation_disagreement_p90_deg", 0.0) > pc.max_rotation_disagreement_deg:
+            gates.append(f"the camera rotations disagree with the image motion (by "
+                         f"{q['rotation_disagreement_p90_deg']:.2f} deg or more in a tenth of the frame steps; "
+                         f"at most {pc.max_rotation_disagreement_deg} deg): the reconstruction is not trusted")
         if q["parallax_deg"] < c.min_parallax_deg:
             gates.append(f"no parallax: the camera does not translate enough to recover depth (median "
                          f"triangulation angle {q['parallax_deg']:.2f} deg < {c.min_parallax_deg:.1f} deg)")
@@ -137,6 +148,8 @@ class ColmapBackend:
         if ok.sum():
             q["dense_vs_sparse_rel_err"] = float(np.median(np.abs(zd[ok] - uv0[ok, 2]) / uv0[ok, 2]))
 
+        # Each query frame's depth map against the sparse points, before any grid point takes its depth.
+        why = check_query_depth(clip, poses, depth, pts, Kest, c, pc, q)
         cls = classify_grid(tracks, poses, good, Kest, dense, c, moving=True)
         zpts, info = grid_point_depth(tracks, poses, good, Kest, cls, c)
         q.update(info)
@@ -147,6 +160,7 @@ class ColmapBackend:
         if n_fill < pc.min_depth_fill:
             return Cameras(ok=False, K=Kest, quality=q, **base,
                            reason=f"depth found for only {n_fill:.0%} of grid points in the reference frame")
+        q["query_2d"] = {**why, **check_query_poses(clip, tracks, poses, Kest, cls, c, q)}
         return Cameras(ok=True, K=Kest, cam_from_ref=poses, depth=depth, point_depth=zpts, quality=q, **base)
 
 
