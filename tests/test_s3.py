@@ -142,3 +142,50 @@ def _json(fs, path: str) -> dict:
 
 def _manifest(fs, vid: str) -> dict:
     return _json(fs, f"{BUCKET}/out/{vid}/manifest.json")
+
+
+def test_a_store_briefly_down_is_waited_out_and_a_wrong_request_is_not(monkeypatch):
+    """traceforge.fs.retrying: a transient failure (the endpoint refusing, a 503) is tried again until
+    the time allowed is spent; a failure that says the request is wrong (not found) is raised at once."""
+    from botocore.exceptions import EndpointConnectionError
+
+    from traceforge.fs import retrying, transient
+
+    monkeypatch.setattr("traceforge.fs.time.sleep", lambda s: None)
+    calls = []
+
+    def flaky(n):
+        calls.append(1)
+        if len(calls) <= n:
+            raise EndpointConnectionError(endpoint_url="http://127.0.0.1:1/b/k")
+        return "ok"
+
+    assert retrying("s3://b/k", flaky, 3, seconds=60) == "ok" and len(calls) == 4
+    assert transient(OSError(5, "An error occurred (SlowDown): Please reduce your request rate."))
+    calls.clear()
+    with pytest.raises(FileNotFoundError):
+        retrying("s3://b/k", lambda: calls.append(1) or (_ for _ in ()).throw(FileNotFoundError("b/k")), seconds=60)
+    assert len(calls) == 1
+    calls.clear()
+    with pytest.raises(EndpointConnectionError):  # the time allowed spent: the last failure is raised
+        retrying("s3://b/k", flaky, 10**6, seconds=0)
+
+
+def test_an_unreachable_store_fails_the_input_without_raising(monkeypatch, tmp_path):
+    """An input whose object cannot be fetched, and whose failed manifest cannot go up either, is a
+    failed result (the next run retries it), never an exception out of the worker."""
+    from traceforge.batch import run_one
+    from traceforge.config import Config
+    from traceforge.remote import Item, run_item
+
+    monkeypatch.setenv("AWS_ENDPOINT_URL", f"http://127.0.0.1:{_free_port()}")  # nothing listens there
+    for k, v in (("AWS_ACCESS_KEY_ID", "k"), ("AWS_SECRET_ACCESS_KEY", SECRET), ("AWS_MAX_ATTEMPTS", "1"),
+                 ("TRACEFORGE_STORAGE_RETRY_S", "0"), ("AWS_EC2_METADATA_DISABLED", "true")):
+        monkeypatch.setenv(k, v)
+    s3fs.S3FileSystem.clear_instance_cache()  # a cached client would keep another endpoint
+    try:
+        res = run_item(Item(f"s3://{BUCKET}/videos/a.mp4"), "a", f"s3://{BUCKET}/out/", Config(), run=run_one)
+    finally:
+        s3fs.S3FileSystem.clear_instance_cache()
+    assert res.status == "failed" and "cannot reach the storage endpoint" in res.reason, res
+    assert "failed manifest was not uploaded" in res.reason and SECRET not in res.reason

@@ -8,16 +8,30 @@ records the object's URL only, and errors are reduced to one line without the cl
 
 Object stores have no rename, so a video's folder is uploaded file by file with ``manifest.json``
 last (:func:`upload_folder`): a folder is done when its manifest is present, as on disk.
+
+A store that is briefly unreachable (a restart, a dropped connection, a 5xx answer) is waited out
+(:func:`retrying`, up to ``TRACEFORGE_STORAGE_RETRY_S`` seconds, 60 by default) on top of the client's
+own few retries, so a batch rides through it instead of failing every input in flight.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import time
 from pathlib import Path
+from typing import Callable, TypeVar
 
 log = logging.getLogger(__name__)
 MANIFEST = "manifest.json"  # = traceforge.schema.MANIFEST (that module imports pydantic; this one stays bare)
+T = TypeVar("T")
+# What a store says when it is down or overloaded, not when the request is wrong: those are waited out.
+_TRANSIENT_NAMES = ("EndpointConnectionError", "ConnectionClosedError", "ConnectTimeoutError", "ReadTimeoutError",
+                    "ClientConnectorError", "ServerDisconnectedError", "ClientOSError", "FSTimeoutError",
+                    "IncompleteRead", "ResponseParserError", "TimeoutError", "ConnectionResetError",
+                    "ConnectionRefusedError", "BrokenPipeError")
+_TRANSIENT_TEXT = ("ServiceUnavailable", "SlowDown", "InternalError", "Service Unavailable", "Bad Gateway",
+                   "Gateway Timeout", "Could not connect to the endpoint")
 
 
 class StorageError(Exception):
@@ -62,6 +76,38 @@ def explain(url: str, e: BaseException) -> str:
     if "Could not connect" in text or "ConnectTimeout" in name or "EndpointConnectionError" in name:
         return f"{url}: cannot reach the storage endpoint (AWS_ENDPOINT_URL or the network)"
     return f"{url}: {name}"
+
+
+def transient(e: BaseException) -> bool:
+    """True when ``e`` (or what caused it) says the store is unreachable or overloaded for now."""
+    while e is not None:
+        if type(e).__name__ in _TRANSIENT_NAMES or any(t in str(e) for t in _TRANSIENT_TEXT):
+            return True
+        e = e.__cause__ or e.__context__
+    return False
+
+
+def retry_seconds() -> float:
+    from .env import env_value
+
+    return max(0.0, env_value("TRACEFORGE_STORAGE_RETRY_S", float, 60.0))
+
+
+def retrying(what: str, fn: Callable[..., T], *args, seconds: float | None = None) -> T:
+    """``fn(*args)``, again after a :func:`transient` failure (0.5 s, doubling to 5 s between tries) for
+    up to ``seconds`` (:func:`retry_seconds`); ``fn`` must be safe to run again after a partial run."""
+    limit = retry_seconds() if seconds is None else seconds
+    t0, delay = time.monotonic(), 0.5
+    while True:
+        try:
+            return fn(*args)
+        except Exception as e:  # noqa: BLE001 - re-raised unless transient
+            if not transient(e) or time.monotonic() - t0 + delay > limit:
+                raise
+            log.warning("%s: the store is unreachable for now (%s); trying again in %.1f s", what, type(e).__name__,
+                        delay)
+            time.sleep(delay)
+            delay = min(2 * delay, 5.0)
 
 
 def check_bucket(fs, path: str, url: str) -> None:
@@ -126,6 +172,7 @@ def upload_folder(local: Path, fs, path: str) -> None:
     earlier run that are not in this one removed, ``manifest.json`` last."""
     path = path.rstrip("/")
     names = sorted(p.name for p in local.iterdir() if p.is_file())
+    fs.invalidate_cache(path)  # this process may have listed it before (a retried input, an earlier try)
     old = fs.find(path, withdirs=False) if fs.exists(path) else []
     if f"{path}/{MANIFEST}" in old:
         fs.rm_file(f"{path}/{MANIFEST}")

@@ -7,8 +7,11 @@ failure is its failed manifest, never a failed task. A task whose worker process
 run again by Ray (``max_retries``); outputs are published atomically (a folder renamed, or a manifest
 uploaded last), so a retried input is written once and nothing half-written reads as done.
 
-Progress events go through a Ray queue (an actor with ``put``, as the pool's manager queue has) and
-are relayed to the driver's callback, which draws the progress bars and, at the end, the summary.
+Progress events go to a small actor on the driver's node (:class:`_Progress`), which the driver empties
+every 0.2 s into its callback (the progress bars; at the end, the summary). A task sends its events
+without waiting for them (no ``ray.get`` in a task): a task blocked in ``ray.get`` lends its CPU back
+to Ray, which then starts one more worker process on that node, and a batch of small inputs ran up
+to twice as slow (cold workers, more tasks than CPUs).
 
 Ray is imported only here, and only when this engine is asked for.
 """
@@ -31,7 +34,6 @@ def run_ray(todo: list, one: Callable, address: str | None, on_event: Callable[[
         return []
     try:
         import ray
-        from ray.util.queue import Empty, Queue
     except ImportError:
         raise MissingDependency("--engine ray needs Ray: pip install 'traceforge[ray]'") from None
     started = not ray.is_initialized()
@@ -41,23 +43,23 @@ def run_ray(todo: list, one: Callable, address: str | None, on_event: Callable[[
     try:
         from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
-        # The queue lives on the driver's node: a worker node that dies must not take the progress with it.
+        # The mailbox lives on the driver's node: a worker node that dies must not take the progress with it.
         here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
-        q = Queue(actor_options={"num_cpus": 0, "scheduling_strategy": here})
+        progress = ray.remote(num_cpus=0, scheduling_strategy=here)(_Progress).remote()
         task = ray.remote(num_cpus=num_cpus, max_retries=MAX_RETRIES)(_task)
-        events = _Events(q)
+        events = _Events(progress)
         pending = {task.remote(one, item, vid, events): (item, vid) for item, vid in todo}
         results = []
         while pending:
-            done, _ = ray.wait(list(pending), num_returns=1, timeout=0.2)
-            _drain(q, Empty, on_event)
+            done, _ = ray.wait(list(pending), num_returns=len(pending), timeout=0.2)
+            _drain(ray, progress, on_event)
             for ref in done:
                 item, vid = pending.pop(ref)
                 try:
                     results.append(ray.get(ref))
                 except ray.exceptions.RayError as e:  # retries spent (its node kept dying): this input only
                     results.append(_lost(item, vid, e))
-        _drain(q, Empty, on_event)
+        _drain(ray, progress, on_event)
         return results
     finally:
         if started:
@@ -72,15 +74,30 @@ def _lost(item, video_id: str, e: BaseException):
                        reason=f"the Ray task failed after {MAX_RETRIES} retries ({type(e).__name__}); run again to retry")
 
 
-class _Events:
-    """The queue as a task sees it: a progress event that cannot be sent is dropped, never an input's failure."""
+class _Progress:
+    """The driver's mailbox for progress events (a Ray actor on the driver's node)."""
 
-    def __init__(self, q):
-        self.q = q
+    def __init__(self):
+        self.events: list[dict] = []
+
+    def put(self, ev: dict) -> None:
+        self.events.append(ev)
+
+    def take(self) -> list[dict]:
+        out, self.events = self.events, []
+        return out
+
+
+class _Events:
+    """The mailbox as a task sees it: ``put`` sends and does not wait (see the module's note); an event
+    that cannot be sent is dropped, never an input's failure."""
+
+    def __init__(self, actor):
+        self.actor = actor
 
     def put(self, ev: dict) -> None:
         try:
-            self.q.put(ev, timeout=10)
+            self.actor.put.remote(ev)
         except Exception as e:  # noqa: BLE001 - progress only
             log.debug("progress event dropped: %s", e)
 
@@ -89,11 +106,12 @@ def _task(one: Callable, item, video_id: str, events):
     return one(item, video_id=video_id, events=events)
 
 
-def _drain(q, empty, on_event) -> None:
-    while True:
-        try:
-            ev = q.get_nowait()
-        except empty:
-            return
+def _drain(ray, progress, on_event) -> None:
+    try:
+        evs = ray.get(progress.take.remote(), timeout=10)
+    except Exception as e:  # noqa: BLE001 - progress only: the results still come back with the tasks
+        log.debug("progress not read: %s", e)
+        return
+    for ev in evs:
         if on_event:
             on_event(ev)

@@ -10,6 +10,8 @@
 * **Writing.** A video is written locally through the usual atomic writer, then uploaded with its
   manifest last (:func:`traceforge.fs.upload_folder`); done means "manifest present", so a second run
   skips done videos and retries failed ones, as on disk.
+* **Faults.** Fetches and uploads ride out a store briefly down (:func:`traceforge.fs.retrying`); an
+  input whose store stays away fails alone (its failed manifest uploaded if it can be), never the batch.
 """
 
 from __future__ import annotations
@@ -20,7 +22,8 @@ from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 
-from .fs import StorageError, check_bucket, explain, fetch, is_url, list_files, open_url, read_json, upload_folder
+from .fs import (StorageError, check_bucket, explain, fetch, is_url, list_files, open_url, read_json, retrying,
+                 upload_folder)
 from .io import discover
 from .result import InputResult, publish_failed
 from .schema import MANIFEST, read_manifest
@@ -118,17 +121,16 @@ def run_item(item: Item, video_id: str, out: str, cfg, events=None, run=None):
             fs, key = open_url(item.source)
             path = work / "in" / key.rstrip("/").rsplit("/", 1)[-1]
             try:
-                fetch(fs, key, path)
+                retrying(item.source, fetch, fs, key, path)
                 for s in item.sidecars:
-                    fetch(fs, open_url(s)[1], path.parent / s.rsplit("/", 1)[-1])
+                    retrying(s, fetch, fs, open_url(s)[1], path.parent / s.rsplit("/", 1)[-1])
             except Exception as e:  # noqa: BLE001 - an unreadable object fails only its input
                 return _failed(item, video_id, out, cfg, explain(item.source, e), events)
         local_out = work / "out" if is_url(out) else Path(out)
         res = run(path, local_out, video_id, cfg, events, source_name=item.source)
         if is_url(out):
-            ofs, root = open_url(out)
             try:
-                upload_folder(local_out / video_id, ofs, f"{root.rstrip('/')}/{video_id}")
+                _upload(local_out, out, video_id)
             except Exception as e:  # noqa: BLE001 - no manifest went up: the next run retries this input
                 return InputResult(item.source, video_id, "failed", reason=f"upload failed: {explain(out, e)}")
         return res
@@ -145,14 +147,22 @@ def _failed(item: Item, video_id: str, out: str, cfg, reason: str, events):
         local_out = work if is_url(out) else Path(out)
         publish_failed(local_out, video_id, item.source, reason, cfg)
         if is_url(out):
-            ofs, root = open_url(out)
-            upload_folder(local_out / video_id, ofs, f"{root.rstrip('/')}/{video_id}")
+            _upload(local_out, out, video_id)
+    except Exception as e:  # noqa: BLE001 - its manifest did not go up: failed all the same, and retried next run
+        reason = f"{reason}; its failed manifest was not uploaded either: {explain(out, e)}"
     finally:
         shutil.rmtree(work, ignore_errors=True)
     res = InputResult(item.source, video_id, "failed", reason=reason)
     if events is not None:
         events.put({"event": "input", "result": res.__dict__})
     return res
+
+
+def _upload(local_out: Path, out: str, video_id: str) -> None:
+    """``local_out/<video_id>`` to ``out/<video_id>``, manifest last, riding out a store briefly down."""
+    ofs, root = open_url(out)
+    dest = f"{root.rstrip('/')}/{video_id}"
+    retrying(ofs.unstrip_protocol(dest), upload_folder, local_out / video_id, ofs, dest)
 
 
 def runner(out: str, cfg):
