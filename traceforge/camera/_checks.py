@@ -30,13 +30,15 @@ from .. import geometry as geo
 
 
 def rotation_disagreement(uv: np.ndarray, vis: np.ndarray, poses: np.ndarray, good: np.ndarray, K: np.ndarray,
-                          z_med: np.ndarray, ransac_px: float, min_points: int = 20) -> np.ndarray:
+                          z_med: np.ndarray, ransac_px: float, min_points: int = 20,
+                          max_points: int = 1600) -> np.ndarray:
     """Per frame t (T,): degrees by which the camera's rotation from t-1 to t disagrees with the image
     motion between the two frames' tracks ``uv`` (T, N, 2), as the better of two explanations of it:
     a rotation only (homography), allowed the angle the camera's step subtends at ``z_med[t-1]`` (the
     scene's median depth in frame t-1), or a general motion (essential matrix, whose rotation a
     translation does not bias, but which a tiny step can make unstable). NaN where not measured (a
-    frame or its predecessor without pose, too few shared tracks)."""
+    frame or its predecessor without pose, too few shared tracks). At most ``max_points`` tracks a pair,
+    an even subset (many query grids: the two RANSAC fits would cost more than the rest)."""
     T = len(poses)
     out = np.full(T, np.nan)
     Kinv = np.linalg.inv(K)
@@ -44,9 +46,12 @@ def rotation_disagreement(uv: np.ndarray, vis: np.ndarray, poses: np.ndarray, go
         if not (good[t] and good[t - 1]):
             continue
         m = vis[t] & vis[t - 1] & np.all(np.isfinite(uv[t]), -1) & np.all(np.isfinite(uv[t - 1]), -1)
-        if m.sum() < min_points:
+        idx = np.flatnonzero(m)
+        if len(idx) < min_points:
             continue
-        a, b = uv[t - 1, m].astype(np.float64), uv[t, m].astype(np.float64)
+        if len(idx) > max_points:
+            idx = idx[np.linspace(0, len(idx) - 1, max_points).round().astype(int)]
+        a, b = uv[t - 1, idx].astype(np.float64), uv[t, idx].astype(np.float64)
         H, _ = cv2.findHomography(a, b, cv2.RANSAC, ransac_px)
         if H is None:
             continue

@@ -112,7 +112,7 @@ class ColmapBackend:
         # The rotations against the image motion between consecutive frames' grid tracks (_checks.py).
         z_med = np.array([median_depth(poses[t], pts) if good[t] else np.nan for t in range(T)])
         dis = rotation_disagreement(tracks.uv, tracks.vis, poses, good, Kest, np.nan_to_num(z_med, nan=1.0),
-                                    c.ransac_px)
+                                    c.ransac_px, max_points=c.max_pnp_points)
         if np.isfinite(dis).sum() >= 5:
             q["rotation_disagreement_p90_deg"] = round(float(np.nanpercentile(dis, 90)), 3)
 
