@@ -55,6 +55,13 @@ def fr1_rpy(folder) -> tuple[np.ndarray, TumGroundTruth]:
     return frames, gt
 
 
+@pytest.fixture(scope="module", autouse=True)
+def _drop_fr1_rpy():
+    """The cached clip and z-buffers (600 MB) go with this module, not with the test session."""
+    yield
+    fr1_rpy.cache_clear()
+
+
 def score_fr1_rpy(folder, name: str, step: int = WINDOW) -> list[dict]:
     frames, gt = fr1_rpy(folder)
     q = geo.grid_points(frames.shape[2], frames.shape[1], 20)
