@@ -36,7 +36,7 @@ from .memory import prefetch_depth, release_freed
 from .registry import CHUNKERS, UnknownBackend, chunker_names
 from .store import VideoWriter
 from .tracking import pick_tracker
-from .tracking.schedule import track_chunk
+from .tracking.schedule import track_chunk, traced_part
 from .triplets import local_frames, slice_cameras, slice_tracks, trace_end
 from .types import Cameras, Chunk, Clip, Frame, SourceInfo, TripletResult
 
@@ -70,7 +70,8 @@ def query_points(clip: Clip, cfg: Config) -> np.ndarray:
 def process_clip(clip: Clip, info: SourceInfo, cfg: Config, tracker, camera, no_camera_reason: str | None,
                  timer: StageTimer, should_cancel: Callable[[], bool] | None = None) -> list[TripletResult]:
     """One chunk: its query frames' grids tracked together (in windows of ``chunk.horizon`` frames,
-    :mod:`traceforge.tracking.schedule`), depth and poses once, then one triplet per query frame
+    :mod:`traceforge.tracking.schedule`), depth and poses once (over the frames some trace reaches,
+    :func:`~traceforge.tracking.schedule.traced_part`), then one triplet per query frame
     (:mod:`traceforge.triplets`, :mod:`traceforge.assemble`), each over at most ``chunk.horizon``
     frames. The cancel check runs between the stages too, so a cancel waits for one stage, not a
     whole chunk."""
@@ -80,6 +81,7 @@ def process_clip(clip: Clip, info: SourceInfo, cfg: Config, tracker, camera, no_
     t0 = time.perf_counter()
     tracks = track_chunk(tracker, clip, grid, frames, cfg)
     release_freed()  # the tracker's per-frame data, back before the camera stage allocates its own
+    clip, tracks = traced_part(clip, tracks, frames, cfg)
     t0 = timer.add("track", t0)
     _check_cancel(should_cancel)
     cams = camera.estimate(clip, tracks, info.K) if camera is not None else Cameras(ok=False, reason=no_camera_reason)

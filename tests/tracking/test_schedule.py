@@ -10,7 +10,7 @@ import pytest
 from traceforge import geometry as geo
 from traceforge.config import Config
 from traceforge.registry import TRACKERS
-from traceforge.tracking.schedule import track_chunk, tracked_frames, windows
+from traceforge.tracking.schedule import track_chunk, traced_part, tracked_frames, windows
 from traceforge.types import Chunk, Clip
 
 W, H = 320, 240
@@ -94,3 +94,23 @@ def test_tracking_rate_fills_the_frames_between(scene):
     assert e_fill <= 0.5 and e_fill <= e_track + 0.25, (e_fill, e_track)
     assert (tr.vis == gt["vis"]).mean() >= 0.9
     assert np.array_equal(tr.uv[0], g.astype(np.float32)) and tr.vis[0].all()
+
+
+def test_cameras_see_the_frames_a_trace_reaches(scene):
+    """One query frame in a chunk longer than its horizon: the camera stage gets the clip and the
+    tracks up to the trace's end (horizon 16 of 40 frames), the next ``chunk.context_frames`` as its
+    context; with a query frame whose trace reaches the end, the clip as it was."""
+    T = 40
+    seq = scene(width=W // 2, height=H // 2, n_frames=T, camera="orbit", object_motion=[(5, 30)], seed=2)
+    g = geo.grid_points(W // 2, H // 2, 20)
+    clip = Clip(chunk=Chunk(0, 0, T), frames=seq.rgb, depth=seq.depth, indices=np.arange(T), fps=seq.fps)
+    cfg = Config()
+    cfg.chunk.horizon, cfg.chunk.context_frames = 16, 6
+    tr = track_chunk(TRACKERS.create("lk", cfg), clip, g, [0], cfg)
+    part, cut = traced_part(clip, tr, [0], cfg)
+    assert len(part.frames) == 16 and part.depth.shape[0] == 16 and list(part.indices) == list(range(16))
+    assert np.array_equal(part.after, seq.rgb[16:22]) and part.chunk == clip.chunk
+    assert cut.uv.shape[0] == cut.vis.shape[0] == cut.conf.shape[0] == 16
+    assert np.array_equal(cut.uv, tr.uv[:16], equal_nan=True) and not tr.vis[16:].any()
+    whole, same = traced_part(clip, tr, [0, 30], cfg)  # frame 30's trace reaches the chunk's end
+    assert whole is clip and same is tr

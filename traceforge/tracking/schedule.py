@@ -100,6 +100,25 @@ def windows(query_frames: list[int], T: int, horizon: int) -> list[tuple[int, in
     return out
 
 
+def traced_part(clip: Clip, tracks: Tracks, query_frames: list[int], cfg: Config) -> tuple[Clip, Tracks]:
+    """The clip and its tracks cut to the frames some query frame's trace reaches, with the frames
+    after them as the clip's context (``Clip.after``, ``chunk.context_frames`` of them): all of it
+    unless the horizon ends every trace before the chunk does (one query frame in a long chunk).
+    The camera backends then estimate the frames a trace needs: a 240-frame chunk with one query
+    frame had its last 112 frames registered from no tracks and came out 2D ("camera pose found
+    for only 69% of frames")."""
+    T = len(clip.frames)
+    end = max(trace_end(f, T, cfg.chunk.horizon) for f in query_frames)
+    if end >= T:
+        return clip, tracks
+    n = cfg.chunk.context_frames
+    after = clip.frames[end:end + n]  # a view
+    if len(after) < n and clip.after is not None and len(clip.after):
+        after = np.concatenate([after, clip.after[:n - len(after)]])
+    part = dataclasses.replace(sub_clip(clip, slice(0, end)), after=after)
+    return part, dataclasses.replace(tracks, uv=tracks.uv[:end], vis=tracks.vis[:end], conf=tracks.conf[:end])
+
+
 def track_chunk(tracker, clip: Clip, grid: np.ndarray, query_frames: list[int], cfg: Config) -> Tracks:
     """The tracks (T, Q * N) of grid ``grid`` (N, 2) started at each of ``query_frames`` (clip
     indices, sorted), query after query, each over at most ``chunk.horizon`` frames from its own
