@@ -201,8 +201,9 @@ def _wait_for(log: Path, proc: subprocess.Popen, what: str, timeout: float = 90,
 
 
 @contextmanager
-def cluster(d: Path, s3: bool = True, cpus_per_node: int = 1):
-    """A head and a second node (``cpus_per_node`` CPUs each) and, with ``s3``, an S3 server, in a new
+def cluster(d: Path, s3: bool = True, cpus_per_node: int = 1, gpus_per_node: int = 0):
+    """A head and a second node (``cpus_per_node`` CPUs and ``gpus_per_node`` GPUs each: Ray's GPUs are
+    counted resources, so a CPU machine can declare some) and, with ``s3``, an S3 server, in a new
     namespace; yields a :class:`Cluster`, or None where ``ip netns`` is refused (not root)."""
     ns = f"tfray{os.getpid()}"
     if not netns_ok(ns):
@@ -212,7 +213,7 @@ def cluster(d: Path, s3: bool = True, cpus_per_node: int = 1):
     env = dict(os.environ, RAY_AUTH_TOKEN=secrets.token_hex(32), RAY_USAGE_STATS_ENABLED="0",
                RAY_health_check_period_ms="500", RAY_health_check_timeout_ms="500",
                RAY_health_check_failure_threshold="3")
-    common = ["--num-cpus", str(cpus_per_node), "--object-store-memory", str(80 * 2**20), "--disable-usage-stats",
+    common = ["--num-cpus", str(cpus_per_node), "--num-gpus", str(gpus_per_node), "--object-store-memory", str(80 * 2**20), "--disable-usage-stats",
               "--block"]
     procs = []
     try:

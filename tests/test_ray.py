@@ -2,7 +2,7 @@
 server (moto), both in a network namespace with only `lo` up (tests/raycluster.py: started and
 stopped by process id; needs root for `ip netns`, skipped otherwise). No client call is mocked.
 
-One batch of 24 small videos and two bad inputs (an empty object, a text file named .mp4), run once
+One batch of 20 small videos and two bad inputs (an empty object, a text file named .mp4), run once
 with `--jobs 2` on local disk (the reference), goes from s3:// to s3:// on the cluster: every file the
 same, byte for byte, bar the manifests' timings and the inputs' names (a path there, a URL here).
 The fault test runs last: it takes the second node down. Without the s3 extra both run on local folders.
@@ -33,13 +33,13 @@ try:
 except ImportError:
     S3 = False
 OPTS = ("--chunking", "fixed")
-GOOD = [f"s{s}_{i}" for s in range(4) for i in range(6)]  # four scenes, six copies each
+GOOD = [f"s{s}_{i}" for s in range(4) for i in range(5)]  # four scenes, five copies each
 BAD = {"empty": "file is empty", "notes": "notes.mp4"}  # input -> what its reason says
 
 
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory):
-    with start_cluster(tmp_path_factory.mktemp("ray"), s3=S3) as c:
+    with start_cluster(tmp_path_factory.mktemp("ray"), s3=S3, gpus_per_node=1) as c:  # GPUs: the pool test's
         if c is None:
             pytest.skip("needs root for `ip netns` (Ray must run where only lo is up)")
         yield c
@@ -51,7 +51,7 @@ def batch(cluster, scene, tmp_path_factory):
     d = tmp_path_factory.mktemp("in")
     for s in range(4):
         seq = scene(width=160, height=120, n_frames=8, camera="orbit", object_motion=[(1, 7)], seed=s)
-        for i in range(6):
+        for i in range(5):
             write_video(d / f"s{s}_{i}.mp4", seq.rgb, seq.fps)
     (d / "empty.mp4").write_bytes(b"")
     (d / "notes.mp4").write_text("this is not a video\n" * 20)
@@ -98,9 +98,62 @@ def test_s3_to_s3_on_two_nodes_matches_jobs_2_and_resumes(cluster, batch, tmp_pa
     before = {v: (got / v / "manifest.json").read_bytes() for v in GOOD}
     r2 = cluster.run(*args)  # done ones skipped (their manifests untouched), the bad ones tried again
     assert r2.returncode == 1 and r2.stdout.count("skipped") == len(GOOD), r2.stdout + r2.stderr
-    again = _download(cluster, out, tmp_path / "again")
-    assert {v: (again / v / "manifest.json").read_bytes() for v in GOOD} == before
+    if S3:  # the manifests only
+        got = tmp_path / "again"
+        cluster.s3fs(f"import os\nfor p in fs.glob({out[5:]!r} + '*/manifest.json'):\n"
+                     f"    d = os.path.join({str(got)!r}, p.split('/')[-2]); os.makedirs(d); fs.get_file(p, d + '/manifest.json')")
+    assert {v: (got / v / "manifest.json").read_bytes() for v in GOOD} == before
     assert cluster.env["RAY_AUTH_TOKEN"] not in r.stdout + r.stderr + r2.stdout + r2.stderr
+
+
+# The pool test's driver: `one` loads a CoTracker stand-in through the learned backends' own per-process
+# cache, as CoTrackerBackend does, and says which process ran it, whether it loaded the model there, and
+# which GPU Ray gave it.
+_POOL_DRIVER = r"""
+import json, os, sys
+sys.path.insert(0, sys.argv[2])
+import ray, standins
+from traceforge.learned import cached_model
+from traceforge.ray_engine import run_ray
+from traceforge.synthetic.render import SceneSpec, render
+
+seq = render(SceneSpec(width=64, height=48, n_frames=8, camera="orbit", seed=1))
+
+def one(item, video_id, events):
+    loaded = []
+    model = cached_model("cotracker", "/stand-in/cotracker.pth", "cpu",
+                         lambda: loaded.append(1) or standins.CoTrackerStandIn(seq))
+    assert isinstance(model, standins.CoTrackerStandIn)
+    return {"video": video_id, "pid": os.getpid(), "loaded": bool(loaded), "gpus": ray.get_gpu_ids(),
+            "node": ray.get_runtime_context().get_node_id()}
+
+ray.init(address=sys.argv[1], log_to_driver=False)
+ray.cloudpickle.register_pickle_by_value(standins)  # the workers have no tests/ on their path
+print(json.dumps(run_ray([(f"in{i}", f"v{i}") for i in range(8)], one, None, None, num_gpus=1)))
+"""
+
+
+def test_num_gpus_runs_on_an_actor_pool_that_loads_each_model_once_per_worker(cluster):
+    """--num-gpus: 8 inputs on a pool of as many actors as the cluster's GPUs hold (2, one a node: Ray's
+    GPUs are counted resources, declared here on the CPU); each actor process loads the (stand-in) model
+    once, on its first input, and serves the rest with it."""
+    r = subprocess.run(["ip", "netns", "exec", cluster.ns, sys.executable, "-c", _POOL_DRIVER, cluster.address,
+                        str(Path(__file__).parent / "learned")], capture_output=True, text=True, timeout=300,
+                       env=cluster.env)
+    assert r.returncode == 0, r.stderr[-3000:]
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    assert sorted(x["video"] for x in res) == [f"v{i}" for i in range(8)]
+    pids = {x["pid"] for x in res}
+    assert len(pids) == 2, res  # the pool: one actor per GPU, each serving several inputs
+    for pid in pids:
+        assert [x["loaded"] for x in res if x["pid"] == pid].count(True) == 1, res  # loaded once per worker
+    assert all(len(x["gpus"]) == 1 for x in res) and len({x["node"] for x in res}) == 2, res  # a GPU each
+
+
+def test_num_gpus_needs_the_ray_engine():
+    r = subprocess.run([sys.executable, "-m", "traceforge", "process", "nothing", "--out", "o", "--num-gpus", "1"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode != 0 and "--num-gpus needs --engine ray" in r.stderr and r.stderr.count("\n") == 1, r.stderr
 
 
 def _manifests_up(cluster, prefix: str, vid: str = r"[^/ ]+") -> int:

@@ -110,10 +110,11 @@ def plan(paths: list[Path], out: Path, overwrite: bool, shard: Shard | None = No
 
 def run_batch(paths: list[Path], out: Path, cfg: Config, jobs: int = 1, overwrite: bool = False,
               on_event: Callable[[dict], None] | None = None, shard: Shard | None = None,
-              engine: str = "local", address: str | None = None) -> list[InputResult]:
+              engine: str = "local", address: str | None = None, num_gpus: float = 0.0) -> list[InputResult]:
     """Process every input under ``paths`` (of ``shard`` only, when given) into ``out``; returns one
     result per input, in order. ``engine="ray"``: one Ray task per input (:mod:`traceforge.ray_engine`)
-    on the cluster at ``address`` (None: a local one), instead of ``jobs`` processes."""
+    on the cluster at ``address`` (None: a local one), instead of ``jobs`` processes; ``num_gpus`` > 0:
+    on a pool of Ray actors holding that many GPUs each, so models load once per actor."""
     preflight(cfg)
     if is_url(out) or any(is_url(p) for p in paths):  # object storage on either side (traceforge.remote)
         todo, skipped, one = _plan_urls(paths, str(out), overwrite, shard, cfg)
@@ -132,7 +133,7 @@ def run_batch(paths: list[Path], out: Path, cfg: Config, jobs: int = 1, overwrit
     if engine == "ray":
         from .ray_engine import run_ray
 
-        results.extend(run_ray(todo, one, address, on_event))
+        results.extend(run_ray(todo, one, address, on_event, num_gpus=num_gpus))
     elif jobs <= 1 or len(todo) <= 1:
         q = _Relay(on_event)
         for p, vid in todo:

@@ -50,6 +50,8 @@ def cmd_process(args: argparse.Namespace) -> int:
         cfg.depth_topic = args.depth_topic
     if args.previews:
         cfg.output.previews = True
+    if args.num_gpus and (args.engine != "ray" or args.num_gpus < 0):
+        raise SystemExit("traceforge process: --num-gpus needs --engine ray and a positive number (GPUs per worker)")
     shard = None
     if args.shard:
         from .shard import parse_shard
@@ -87,7 +89,7 @@ def cmd_process(args: argparse.Namespace) -> int:
                 prog.update(videos, info=f"{r['video_id']}: {r['status']}")
 
         results = run_batch(args.paths, args.out, cfg, jobs=args.jobs, overwrite=args.overwrite, on_event=on_event,
-                            shard=shard, engine=args.engine, address=args.address)
+                            shard=shard, engine=args.engine, address=args.address, num_gpus=args.num_gpus)
     table = Table(title=f"traceforge process -> {args.out}" + (f" (shard {shard})" if shard else ""))
     for col in ("input", "status", "chunks", "triplets", "3D", "2D", "reason"):
         table.add_column(col, overflow="fold")
@@ -162,6 +164,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="local: --jobs processes; ray: one Ray task per input (the ray extra; docs/scale.md)")
     pr.add_argument("--address", help="with --engine ray: the cluster's address (host:port of its head; "
                                       "default: RAY_ADDRESS, else a local Ray)")
+    pr.add_argument("--num-gpus", type=float, default=0, metavar="G",
+                    help="with --engine ray: G GPUs per worker, on a pool of long-lived workers that load the "
+                         "learned models once each (docs/scale.md)")
     pr.add_argument("--shard", metavar="I/N", help="only the I-th (0-based) of N stable shards of the inputs, "
                                                    "by a hash of the video id (job arrays: --shard $SLURM_ARRAY_TASK_ID/N)")
     pr.add_argument("--color-topic", help="MCAP colour topic (default: detected)")

@@ -13,6 +13,14 @@ without waiting for them (no ``ray.get`` in a task): a task blocked in ``ray.get
 to Ray, which then starts one more worker process on that node, and a batch of small inputs ran up
 to twice as slow (cold workers, more tasks than CPUs).
 
+With ``num_gpus`` (``--num-gpus``, for the learned backends) the inputs go instead to a pool of
+actors, each holding ``num_gpus`` GPUs and one CPU for the whole batch, as many as the cluster's GPUs
+hold (at most one per input): an actor is one long-lived worker process, so a model is loaded once
+per actor (:func:`traceforge.learned.cached_model` keeps it for the process), not once per video, as
+a GPU task would (Ray ends a GPU task's worker after each call by default, to free the GPU). Each
+actor runs one input at a time and gets the next as it finishes one. An actor lost with its process
+or node is restarted by Ray and the call retried (``max_restarts``, ``max_task_retries``).
+
 Ray is imported only here, and only when this engine is asked for.
 """
 
@@ -26,8 +34,9 @@ MAX_RETRIES = 3  # a task lost with its worker or node is retried this many time
 
 
 def run_ray(todo: list, one: Callable, address: str | None, on_event: Callable[[dict], None] | None,
-            num_cpus: float = 1.0) -> list:
-    """Run ``one(item, video_id=..., events=...)`` for every ``(item, video_id)`` of ``todo`` as Ray tasks."""
+            num_cpus: float = 1.0, num_gpus: float = 0.0) -> list:
+    """Run ``one(item, video_id=..., events=...)`` for every ``(item, video_id)`` of ``todo`` as Ray tasks
+    (``num_gpus`` > 0: on a pool of actors holding that many GPUs each)."""
     from .deps import MissingDependency
 
     if not todo:  # everything done already: no cluster to reach
@@ -46,24 +55,97 @@ def run_ray(todo: list, one: Callable, address: str | None, on_event: Callable[[
         # The mailbox lives on the driver's node: a worker node that dies must not take the progress with it.
         here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
         progress = ray.remote(num_cpus=0, scheduling_strategy=here)(_Progress).remote()
-        task = ray.remote(num_cpus=num_cpus, max_retries=MAX_RETRIES)(_task)
         events = _Events(progress)
-        pending = {task.remote(one, item, vid, events): (item, vid) for item, vid in todo}
-        results = []
-        while pending:
-            done, _ = ray.wait(list(pending), num_returns=len(pending), timeout=0.2)
-            _drain(ray, progress, on_event)
-            for ref in done:
-                item, vid = pending.pop(ref)
-                try:
-                    results.append(ray.get(ref))
-                except ray.exceptions.RayError as e:  # retries spent (its node kept dying): this input only
-                    results.append(_lost(item, vid, e))
+        if num_gpus > 0:
+            results = _on_pool(ray, todo, one, events, progress, on_event, num_cpus, num_gpus)
+        else:
+            task = ray.remote(num_cpus=num_cpus, max_retries=MAX_RETRIES)(_task)
+            pending = {task.remote(one, item, vid, events): (item, vid) for item, vid in todo}
+            results = _collect(ray, pending, progress, on_event)
         _drain(ray, progress, on_event)
         return results
     finally:
         if started:
             ray.shutdown()
+
+
+def _collect(ray, pending: dict, progress, on_event) -> list:
+    """Results of ``pending`` ({ref: (item, video_id)}) as they finish, progress relayed meanwhile."""
+    results = []
+    while pending:
+        done, _ = ray.wait(list(pending), num_returns=len(pending), timeout=0.2)
+        _drain(ray, progress, on_event)
+        for ref in done:
+            item, vid = pending.pop(ref)
+            try:
+                results.append(ray.get(ref))
+            except ray.exceptions.RayError as e:  # retries spent (its node kept dying): this input only
+                results.append(_lost(item, vid, e))
+    return results
+
+
+def _on_pool(ray, todo: list, one: Callable, events, progress, on_event, num_cpus: float, num_gpus: float) -> list:
+    """The inputs on a pool of actors, one input at a time each. An actor lost with its process or node
+    leaves the pool and its input goes to another (at most :data:`MAX_RETRIES` times); when none is
+    left, a new one is asked for while the cluster still has the GPUs."""
+    from .deps import MissingDependency
+
+    def gpus() -> float:
+        return float(ray.cluster_resources().get("GPU", 0))
+
+    size = min(len(todo), int(gpus() // num_gpus + 1e-9))
+    if size < 1:
+        raise MissingDependency(f"--num-gpus {num_gpus:g}: the Ray cluster has {gpus():g} GPUs "
+                                "(start its nodes with GPUs, or leave --num-gpus out)")
+    cls = ray.remote(num_cpus=num_cpus, num_gpus=num_gpus, max_restarts=0)(_Worker)
+    idle = [cls.remote(one) for _ in range(size)]
+    log.info("an actor pool of %d, %g GPU(s) each", size, num_gpus)
+    queue = [(item, vid, 0) for item, vid in reversed(todo)]  # popped from the end: in order
+    pending, results, actors = {}, [], list(idle)
+    try:
+        while queue or pending:
+            while queue and idle:
+                actor, (item, vid, tries) = idle.pop(), queue.pop()
+                pending[actor.run.remote(item, vid, events)] = (item, vid, tries, actor)
+            if not pending:  # every actor lost, inputs left
+                if gpus() < num_gpus:
+                    results += [_lost(item, vid, RuntimeError("no GPU left in the cluster")) for item, vid, _ in queue]
+                    break
+                idle.append(cls.remote(one))
+                actors.append(idle[-1])
+                continue
+            done, _ = ray.wait(list(pending), num_returns=len(pending), timeout=0.2)
+            _drain(ray, progress, on_event)
+            for ref in done:
+                item, vid, tries, actor = pending.pop(ref)
+                try:
+                    results.append(ray.get(ref))
+                    idle.append(actor)
+                except ray.exceptions.RayActorError as e:  # its process or node died: the input goes again
+                    if tries < MAX_RETRIES:
+                        queue.append((item, vid, tries + 1))
+                    else:
+                        results.append(_lost(item, vid, e))
+                except ray.exceptions.RayError as e:
+                    results.append(_lost(item, vid, e))
+                    idle.append(actor)
+        return results
+    finally:
+        for a in actors:  # the pool holds its GPUs until killed
+            try:
+                ray.kill(a)
+            except Exception as e:  # noqa: BLE001 - gone already
+                log.debug("actor not killed: %s", e)
+
+
+class _Worker:
+    """One process of the pool: runs ``one`` on input after input (so its models stay loaded)."""
+
+    def __init__(self, one: Callable):
+        self.one = one
+
+    def run(self, item, video_id: str, events):
+        return self.one(item, video_id=video_id, events=events)
 
 
 def _lost(item, video_id: str, e: BaseException):
