@@ -108,9 +108,9 @@ def test_s3_to_s3_on_two_nodes_matches_jobs_2_and_resumes(cluster, batch, tmp_pa
 
 # The pool test's driver: `one` loads a CoTracker stand-in through the learned backends' own per-process
 # cache, as CoTrackerBackend does, and says which process ran it, whether it loaded the model there, and
-# which GPU Ray gave it.
+# which GPU Ray gave it; each input takes 0.4 s and leaves the process id in a file (argv[3]) when done.
 _POOL_DRIVER = r"""
-import json, os, sys
+import json, os, sys, time
 sys.path.insert(0, sys.argv[2])
 import ray, standins
 from traceforge.learned import cached_model
@@ -118,12 +118,16 @@ from traceforge.ray_engine import run_ray
 from traceforge.synthetic.render import SceneSpec, render
 
 seq = render(SceneSpec(width=64, height=48, n_frames=8, camera="orbit", seed=1))
+DONE = sys.argv[3]  # a global: `one` goes to the workers by value, where sys.argv is theirs
 
 def one(item, video_id, events):
     loaded = []
     model = cached_model("cotracker", "/stand-in/cotracker.pth", "cpu",
                          lambda: loaded.append(1) or standins.CoTrackerStandIn(seq))
     assert isinstance(model, standins.CoTrackerStandIn)
+    time.sleep(0.4)
+    with open(DONE, "a") as f:
+        f.write(f"{os.getpid()}\n")
     return {"video": video_id, "pid": os.getpid(), "loaded": bool(loaded), "gpus": ray.get_gpu_ids(),
             "node": ray.get_runtime_context().get_node_id()}
 
@@ -133,18 +137,28 @@ print(json.dumps(run_ray([(f"in{i}", f"v{i}") for i in range(8)], one, None, Non
 """
 
 
-def test_num_gpus_runs_on_an_actor_pool_that_loads_each_model_once_per_worker(cluster):
+def test_num_gpus_runs_on_an_actor_pool_that_loads_each_model_once_per_worker(cluster, tmp_path):
     """--num-gpus: 8 inputs on a pool of as many actors as the cluster's GPUs hold (2, one a node: Ray's
     GPUs are counted resources, declared here on the CPU); each actor process loads the (stand-in) model
-    once, on its first input, and serves the rest with it."""
-    r = subprocess.run(["ip", "netns", "exec", cluster.ns, sys.executable, "-c", _POOL_DRIVER, cluster.address,
-                        str(Path(__file__).parent / "learned")], capture_output=True, text=True, timeout=300,
-                       env=cluster.env)
-    assert r.returncode == 0, r.stderr[-3000:]
-    res = json.loads(r.stdout.strip().splitlines()[-1])
-    assert sorted(x["video"] for x in res) == [f"v{i}" for i in range(8)]
+    once, on its first input, and serves the rest with it. One actor is killed once both have done an
+    input: its input in hand goes to the other, and every input is done once."""
+    import psutil
+
+    done = tmp_path / "done"
+    done.touch()
+    driver = subprocess.Popen(["ip", "netns", "exec", cluster.ns, sys.executable, "-c", _POOL_DRIVER, cluster.address,
+                               str(Path(__file__).parent / "learned"), str(done)], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True, env=cluster.env)
+    _wait(lambda: len(set(done.read_text().split())) == 2, driver, "both actors did an input")
+    victim = int(done.read_text().split()[0])
+    kill(psutil.Process(victim))
+    out, err = driver.communicate(timeout=300)
+    assert driver.returncode == 0, err[-3000:]
+    res = json.loads(out.strip().splitlines()[-1])
+    assert sorted(x["video"] for x in res) == [f"v{i}" for i in range(8)]  # each once, none lost
     pids = {x["pid"] for x in res}
-    assert len(pids) == 2, res  # the pool: one actor per GPU, each serving several inputs
+    assert len(pids) == 2 and victim in pids, res  # the pool: one actor per GPU, each serving several inputs
+    assert sum(x["pid"] != victim for x in res) >= 4, res  # the survivor took the victim's share
     for pid in pids:
         assert [x["loaded"] for x in res if x["pid"] == pid].count(True) == 1, res  # loaded once per worker
     assert all(len(x["gpus"]) == 1 for x in res) and len({x["node"] for x in res}) == 2, res  # a GPU each
@@ -165,7 +179,7 @@ def _manifests_up(cluster, prefix: str, vid: str = r"[^/ ]+") -> int:
 def _wait(cond, driver, what: str, timeout: float = 120) -> None:
     deadline = time.time() + timeout
     while not cond():
-        assert driver.poll() is None, f"the batch ended before {what}:\n{driver.communicate()[0]}"
+        assert driver.poll() is None, f"the batch ended before {what}:\n{''.join(driver.communicate())[-3000:]}"
         assert time.time() < deadline, f"timed out waiting for {what}"
         time.sleep(0.05)
 
