@@ -17,7 +17,7 @@ With ``num_gpus`` (``--num-gpus``, for the learned backends) the inputs go inste
 actors, each holding ``num_gpus`` GPUs and one CPU for the whole batch, as many as the cluster's GPUs
 hold (at most one per input): an actor is one long-lived worker process, so a model is loaded once
 per actor (:func:`traceforge.learned.cached_model` keeps it for the process), not once per video, as
-a GPU task would (Ray ends a GPU task's worker after each call by default, to free the GPU). Each
+a GPU task would (Ray's ``max_calls`` is 1 for GPU tasks by default: a fresh worker each call). Each
 actor runs one input at a time and gets the next as it finishes one. An actor lost with its process
 or node is restarted by Ray and the call retried (``max_restarts``, ``max_task_retries``).
 
@@ -109,7 +109,8 @@ def _on_pool(ray, todo: list, one: Callable, events, progress, on_event, num_cpu
                 pending[actor.run.remote(item, vid, events)] = (item, vid, tries, actor)
             if not pending:  # every actor lost, inputs left
                 if gpus() < num_gpus:
-                    results += [_lost(item, vid, RuntimeError("no GPU left in the cluster")) for item, vid, _ in queue]
+                    why = f"every worker of the pool was lost and the cluster has no {num_gpus:g} GPUs left"
+                    results += [_lost(item, vid, RuntimeError(why), why) for item, vid, _ in queue]
                     break
                 idle.append(cls.remote(one))
                 actors.append(idle[-1])
@@ -148,12 +149,12 @@ class _Worker:
         return self.one(item, video_id=video_id, events=events)
 
 
-def _lost(item, video_id: str, e: BaseException):
+def _lost(item, video_id: str, e: BaseException, why: str | None = None):
     from .result import InputResult
 
     log.error("%s: its Ray task failed: %s", item, e)
-    return InputResult(str(getattr(item, "source", item)), video_id, "failed",
-                       reason=f"the Ray task failed after {MAX_RETRIES} retries ({type(e).__name__}); run again to retry")
+    why = why or f"the Ray task failed after {MAX_RETRIES} retries ({type(e).__name__})"
+    return InputResult(str(getattr(item, "source", item)), video_id, "failed", reason=f"{why}; run again to retry")
 
 
 class _Progress:
