@@ -18,9 +18,11 @@ from __future__ import annotations
 import json
 import os
 import secrets
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -77,6 +79,7 @@ class Cluster:
     node_pid: int  # the second node's `ray start --block` (its raylet and workers are its children)
     s3: subprocess.Popen | None = None
     logs: Path = field(default_factory=Path)
+    ray_tmp: Path = field(default_factory=Path)  # Ray's own folder: session_*/logs/
 
     @property
     def address(self) -> str:
@@ -216,6 +219,9 @@ def cluster(d: Path, s3: bool = True, cpus_per_node: int = 1, gpus_per_node: int
     common = ["--num-cpus", str(cpus_per_node), "--num-gpus", str(gpus_per_node), "--object-store-memory", str(80 * 2**20), "--disable-usage-stats",
               "--block"]
     procs = []
+    # Ray's session folder holds AF_UNIX sockets, whose paths may not exceed 107 bytes: under a
+    # test's tmp_path (pytest-xdist adds popen-gwN/ to it) they did; a short folder of its own.
+    ray_tmp = tempfile.mkdtemp(prefix="tfray", dir="/tmp")
     try:
         if s3:  # the nodes' workers inherit the endpoint and keys from their raylet's environment
             env.update(AWS_ENDPOINT_URL=f"http://127.0.0.1:{S3_PORT}", AWS_ACCESS_KEY_ID="tf-ray-key",
@@ -231,13 +237,13 @@ def cluster(d: Path, s3: bool = True, cpus_per_node: int = 1, gpus_per_node: int
                                           stderr=subprocess.STDOUT, env=env, text=True))
             _wait_for(log, procs[-1], "moto server start", ready="Running on")
         for what, args in (("head", ["--head", "--port", str(PORT), "--include-dashboard", "false",
-                                     "--temp-dir", str(d / "tmp")]),
+                                     "--temp-dir", ray_tmp]),
                            ("node", ["--address", f"127.0.0.1:{PORT}"])):
             log = d / f"{what}.log"
             procs.append(subprocess.Popen(["ip", "netns", "exec", ns, RAY, "start", *args, *common],
                                           stdout=open(log, "wb"), stderr=subprocess.STDOUT, env=env))
             _wait_for(log, procs[-1], f"ray {what} start")
-        yield Cluster(ns, env, procs[-1].pid, procs[0] if s3 else None, d)
+        yield Cluster(ns, env, procs[-1].pid, procs[0] if s3 else None, d, Path(ray_tmp))
     finally:
         for p in reversed(procs):  # the second node, then the head; each stops its own raylet and workers
             if p.poll() is not None:  # the fault test killed it
@@ -250,3 +256,4 @@ def cluster(d: Path, s3: bool = True, cpus_per_node: int = 1, gpus_per_node: int
         for p in Cluster(ns, env, 0).processes():  # anything of this cluster still in its namespace
             kill(p)
         subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+        shutil.rmtree(ray_tmp, ignore_errors=True)

@@ -234,5 +234,5 @@ def test_faults_mid_batch_lose_no_input(cluster, batch, tmp_path):
     assert 4 <= sum(" skipped " in ln for ln in rows) < n, log  # the crashed run's good ones were not redone
     assert_same_as_reference(_download(cluster, out, tmp_path / "got"), batch, src)
     if S3:  # the outage was felt, and waited out: some task's request failed and was tried again
-        errs = "".join(p.read_text(errors="replace") for p in cluster.logs.glob("tmp/session_*/logs/worker-*.err"))
+        errs = "".join(p.read_text(errors="replace") for p in cluster.ray_tmp.glob("session_*/logs/worker-*.err"))
         assert "the store is unreachable for now" in errs
