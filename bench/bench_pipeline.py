@@ -67,13 +67,17 @@ runpy.run_module("traceforge", run_name="__main__")
 
 def process(path: Path, out: Path, sets: list[str]) -> tuple[float, int, dict]:
     """One ``traceforge process`` child: wall seconds, its peak RSS in bytes, the manifest."""
-    cmd = [sys.executable, "-c", _CHILD, "process", str(path), "--out", str(out)]
+    out = out.resolve()
+    cmd = [sys.executable, "-c", _CHILD, "process", str(path.resolve()), "--out", str(out)]
     for s in sets:
         cmd += ["--set", s]
     log, peak = out.with_suffix(".log"), out.with_suffix(".peak")
     t0 = time.perf_counter()
     with open(log, "w") as f:
-        child = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT,
+        # cwd: the run's own folder. ``python -c`` puts the working directory first on sys.path, so
+        # from a checkout the child imported that checkout's traceforge whatever PYTHONPATH named
+        # (a baseline run from a worktree of an older commit ran today's code).
+        child = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, cwd=out.parent,
                                env=dict(os.environ, TRACEFORGE_BENCH_PEAK=str(peak)))
     wall = time.perf_counter() - t0
     if child.returncode != 0:
