@@ -78,6 +78,7 @@ def baseline(rgb, gt, work: Path, n_img: int = 80):
 def ours(video: Path, gt, out: Path):
     from traceforge.config import Config
     from traceforge.pipeline import process_input
+    from traceforge.rawfile import read_raw
 
     cfg = Config()
     cfg.pose = "colmap"
@@ -88,7 +89,7 @@ def ours(video: Path, gt, out: Path):
     dt = time.perf_counter() - t0
     key = m["chunks"][0]["triplets"][0]  # the chunk-start triplet: poses over the whole clip
     meta = json.loads((out / "bench" / f"{key}.json").read_text())
-    raw = np.load(out / "bench" / f"{key}.raw.npz")
+    raw = read_raw(out / "bench", key, meta)  # contract v3: the chunk's rows, v2: the triplet's raw.npz
     err = centre_error(raw["cam_from_ref"], gt[: len(raw["cam_from_ref"])]) if meta["mode"] == "3d" else None
     return dt, err, meta, m
 
