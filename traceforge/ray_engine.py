@@ -19,7 +19,9 @@ hold (at most one per input): an actor is one long-lived worker process, so a mo
 per actor (:func:`traceforge.learned.cached_model` keeps it for the process), not once per video, as
 a GPU task would (Ray's ``max_calls`` is 1 for GPU tasks by default: a fresh worker each call). Each
 actor runs one input at a time and gets the next as it finishes one. An actor lost with its process
-or node is restarted by Ray and the call retried (``max_restarts``, ``max_task_retries``).
+or node leaves the pool (Ray does not restart it: ``max_restarts=0``) and its input goes to another
+actor, at most :data:`MAX_RETRIES` times; when every actor is lost, a new one is asked for while the
+cluster still has the GPUs (:func:`_on_pool`).
 
 Ray is imported only here, and only when this engine is asked for.
 """
