@@ -18,6 +18,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from traceforge import geometry as geo
 from traceforge.geometry import quat_to_matrix
 from traceforge.io.tum import associate, read_tum_list
 
@@ -31,14 +32,6 @@ def read_poses(path: Path) -> tuple[np.ndarray, np.ndarray]:
     T[:, :3, :3] = quat_to_matrix(v[:, 4:8])
     T[:, :3, 3] = v[:, 1:4]
     return v[:, 0], T
-
-
-def _rigid(T: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """Points (N, 3) through the 4x4 rigid map ``T``, column by column: for a few hundred thousand
-    points 7 ms against 80 ms for ``p @ R.T`` (a 3-wide matrix product, which a threaded BLAS under
-    load turns into contention)."""
-    R, t = T[:3, :3], T[:3, 3]
-    return np.stack([p[:, 0] * R[i, 0] + p[:, 1] * R[i, 1] + p[:, 2] * R[i, 2] + t[i] for i in range(3)], 1)
 
 
 def _at(times: np.ndarray, poses: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -76,7 +69,7 @@ class TumGroundTruth:
             z = cv2.imread(str(self.depth_files[t]), cv2.IMREAD_UNCHANGED).astype(np.float64).ravel() / 5000.0
             ok = z > 0
             cam = np.concatenate([self._rays[ok] * z[ok, None], z[ok, None]], 1)
-            world = _rigid(self.c2w_depth[t], cam)
+            world = geo.transform(self.c2w_depth[t], cam)
             uv, zc = self._project(world, t)
             zb = np.full(self.h * self.w, np.inf)
             for du in (0, 1):  # splat to the 4 surrounding pixels so the cloud leaves no pinholes
@@ -89,7 +82,7 @@ class TumGroundTruth:
         return self._zbuf[t]
 
     def _project(self, world: np.ndarray, t: int) -> tuple[np.ndarray, np.ndarray]:
-        cam = _rigid(np.linalg.inv(self.c2w_rgb[t]), world)
+        cam = geo.transform(np.linalg.inv(self.c2w_rgb[t]), world)
         with np.errstate(divide="ignore", invalid="ignore"):
             x, y, K = cam[:, 0] / cam[:, 2], cam[:, 1] / cam[:, 2], self.K
             uv = np.stack([K[0, 0] * x + K[0, 1] * y + K[0, 2], K[1, 0] * x + K[1, 1] * y + K[1, 2]], 1)
@@ -104,7 +97,7 @@ class TumGroundTruth:
         z = zr[vi, ui]
         has = z > 0
         cam = np.concatenate([(queries - self.K[:2, 2]) / np.diag(self.K)[:2] * z[:, None], z[:, None]], 1)
-        world = _rigid(self.c2w_rgb[ref], cam)
+        world = geo.transform(self.c2w_rgb[ref], cam)
         T, N = end - ref, len(queries)
         uv = np.zeros((T, N, 2))
         vis = np.zeros((T, N), bool)
