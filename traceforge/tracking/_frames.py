@@ -78,6 +78,14 @@ class FrameStore:
             self._blur[t] = cv2.GaussianBlur(self.grey(t), (0, 0), BLUR)
         return self._blur[t]
 
+    def refs(self, gid: np.ndarray):
+        """The :class:`._patch.Refs` of points of reference frames ``gid`` (N,): their grey and
+        blurred frames by index."""
+        from ._patch import Refs
+
+        frames = np.unique(gid).tolist()
+        return Refs({r: self.grey(r) for r in frames}, {r: self.blurred(r) for r in frames}, np.asarray(gid))
+
     def planes_stack(self, t: int) -> np.ndarray:
         """(H, W, 3) float32: :meth:`blurred` frame t and its gradient (:func:`._planes.stack`). Only
         the latest frame's is kept: it is read only in its own frame, and at 12 bytes a working

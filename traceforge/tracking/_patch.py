@@ -3,8 +3,9 @@
 
 OpenCV's pyramidal LK aligns a translation-only window and its Python binding cannot take a warped
 template, so a patch on a surface that turns drifts. Here every point has its own 2x2 map ``A``
-(reference-frame offsets -> current-frame offsets). One ``cv2.remap`` call builds a mosaic whose
-tile k is point k's reference neighbourhood warped through ``A``; OpenCV's LK then aligns each
+(reference-frame offsets -> current-frame offsets). A mosaic (:mod:`._tiles`: the points of all
+query grids in one layout, one ``cv2.remap`` per grid) holds as its tiles the points' reference
+neighbourhoods warped through their ``A``; OpenCV's LK then aligns each
 tile's centre in the current frame, which is the C++ speed of LK with per-point affine templates.
 Each LK tile holds all the context that LK's pyramid reads around it (:class:`_LKMosaic`), so a
 point's solution does not depend on which points are aligned with it.
@@ -15,12 +16,15 @@ point that matches its reference from one that is covered. Tile stacks stay in t
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import lru_cache
 
 import cv2
 import numpy as np
 
+from . import _tiles
+from ._tiles import Layout
 from .lk import lk_step
 
 BLUR = 1.5  # sigma, pixels, of the blurred score (motion blur of a few pixels barely lowers it)
@@ -37,51 +41,6 @@ def _grid(r: int) -> np.ndarray:
     g = np.stack([ox, oy], -1)
     g.flags.writeable = False
     return g
-
-
-def _per_tile(v: np.ndarray, rows: int, cols: int) -> np.ndarray:
-    """(n,) per-tile values -> (rows, 1, cols, 1), zero-padded to whole rows."""
-    out = np.zeros(rows * cols, np.float32)
-    out[:len(v)] = v
-    return out.reshape(rows, 1, cols, 1)
-
-
-def _maps(centres: np.ndarray, r: int, A: np.ndarray | None, cols: int, extra: int = 0
-          ) -> tuple[np.ndarray, np.ndarray]:
-    """Sampling maps (rows S, cols S) of tiles (S = 2 r + 1 + ``extra``: offsets -r .. r + extra)
-    around ``centres`` (N, 2), laid out row-major ``cols`` to a row, optionally through per-point
-    maps ``A`` (N, 2, 2) of the offsets. Built in the layout directly: a wide mosaic remaps about
-    2.5x faster than a column of tiles."""
-    n, s = len(centres), 2 * r + 1 + extra
-    rows = -(-n // cols)
-    o = np.arange(-r, r + 1 + extra, dtype=np.float32)
-    ox, oy = o[None, None, None, :], o[None, :, None, None]
-    cx, cy = _per_tile(centres[:, 0], rows, cols), _per_tile(centres[:, 1], rows, cols)
-    if A is None:
-        mx = np.broadcast_to(cx + ox, (rows, s, cols, s))
-        my = np.broadcast_to(cy + oy, (rows, s, cols, s))
-    else:
-        a = [[_per_tile(A[:, i, j], rows, cols) for j in range(2)] for i in range(2)]
-        mx = cx + a[0][0] * ox + a[0][1] * oy
-        my = cy + a[1][0] * ox + a[1][1] * oy
-    return (np.ascontiguousarray(mx).reshape(rows * s, cols * s),
-            np.ascontiguousarray(my).reshape(rows * s, cols * s))
-
-
-def _square(n: int) -> int:
-    return max(1, int(np.ceil(np.sqrt(n))))
-
-
-def mosaic(img: np.ndarray, centres: np.ndarray, r: int, A: np.ndarray | None = None,
-           cols: int | None = None) -> np.ndarray:
-    """Tiles of ``img`` around ``centres`` (bilinear, border replicated) as a (rows, S, cols, S)
-    float32 array: tile k is ``[k // cols, :, k % cols, :]``; the padding tiles of the last row
-    are junk. Every tile statistic below reads this layout, so no tile is ever copied out."""
-    cols = cols or _square(len(centres))
-    mx, my = _maps(centres, r, A, cols)
-    s = 2 * r + 1
-    out = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    return out.reshape(-1, s, cols, s).astype(np.float32)
 
 
 def _pick(t: np.ndarray, k: np.ndarray) -> np.ndarray:
@@ -167,14 +126,12 @@ def take(m: Match, rows: np.ndarray) -> Match:
 
 
 @dataclass
-class Group:
-    """Points of one reference frame to align: its grey image and blurred copy, the points ``q``
-    (N, 2) in it, their maps ``A`` (N, 2, 2) and predicted positions ``pred`` (N, 2) in the frame."""
-    ref: np.ndarray
-    ref_blur: np.ndarray
-    q: np.ndarray
-    A: np.ndarray
-    pred: np.ndarray
+class Refs:
+    """The reference frames of points to align: their grey images and blurred copies by group id
+    (a grid's query frame), and each point's group ``gid`` (N,)."""
+    grey: Mapping[int, np.ndarray]
+    blur: Mapping[int, np.ndarray]
+    gid: np.ndarray
 
 
 def align(ref: np.ndarray, ref_blur: np.ndarray, q: np.ndarray, A: np.ndarray, cur: np.ndarray,
@@ -189,70 +146,65 @@ def align(ref: np.ndarray, ref_blur: np.ndarray, q: np.ndarray, A: np.ndarray, c
     scored at ``pred``. ``blur_below``: see :func:`score`. The scores of a
     point whose solution lies more than ``search`` + 1 px outside the frame are junk: no place in
     the frame is within ``search`` of it, so its caller has no use for them."""
-    return align_groups([Group(ref, ref_blur, q, A, pred)], cur, cur_blur, half, search, levels, min_texture,
-                        blur_below)[0]
+    refs = Refs({0: ref}, {0: ref_blur}, np.zeros(len(q), np.int64))
+    return align_refs(refs, q, A, cur, cur_blur, pred, half, search, levels, min_texture, blur_below)
 
 
-def align_groups(groups: list[Group], cur: np.ndarray, cur_blur: np.ndarray, half: int, search: int,
-                 levels: int = 1, min_texture: float = 0.0, blur_below: float = 1.0) -> list[Match]:
-    """:func:`align` of the points of several reference frames (query grids) at once, one match per
-    group: their LK tiles share the LK calls (each call sets up its images at the frame's size, and
-    many query grids made it one call per grid), with the same result as aligning each group alone
-    (each tile holds its own context)."""
-    if not groups:
-        return []
+def align_refs(refs: Refs, q: np.ndarray, A: np.ndarray, cur: np.ndarray, cur_blur: np.ndarray, pred: np.ndarray,
+               half: int, search: int, levels: int = 1, min_texture: float = 0.0, blur_below: float = 1.0) -> Match:
+    """:func:`align` of the points of several reference frames (query grids) at once: their tiles
+    share one layout (:mod:`._tiles`) and the LK calls (each call sets up its images at the frame's
+    size), with the same tiles and LK solutions as aligning each group alone (each tile holds its
+    own context)."""
+    n = len(q)
+    if not n:
+        return out_of_view(np.zeros((0, 2)))
     H, W = cur.shape[:2]
-    Ainv = [inverse(g.A) for g in groups]
+    Ainv = inverse(A)
     # At full resolution LK reads only the tile it aligns, so the scored templates are the centres
     # of its own mosaic; a pyramid level needs tiles with more context (_LKMosaic), built apart for
     # the points it aligns.
     if levels == 0:
-        lk = _LKMosaic([(g.ref, g.q, a) for g, a in zip(groups, Ainv)], (H, W), half, 0)
-        t_c = [lk.centres(half, i) for i in range(len(groups))]
+        lk = _LKMosaic(refs.grey, refs.gid, q, Ainv, (H, W), half, 0)
+        lay, t_c = lk.layout, lk.centres(half)
     else:
-        t_c = [mosaic(g.ref, g.q, half, a) for g, a in zip(groups, Ainv)]
-    texture = [_texture(t, half)[:len(g.q)] for t, g in zip(t_c, groups)]
-    run = [np.flatnonzero(x >= min_texture) for x in texture]
-    if search == 0:  # nothing may move: scored where predicted, LK not run
-        run = [i[:0] for i in run]
+        lay = Layout.of(refs.gid, n)
+        t_c = _tiles.mosaic(refs.grey, lay, q, half, Ainv)
+    texture = _texture(t_c, half)[lay.slot]
+    run = np.flatnonzero(texture >= min_texture) if search > 0 else np.zeros(0, np.int64)
     if levels:
-        lk = _LKMosaic([(g.ref, g.q[i], a[i]) for g, a, i in zip(groups, Ainv, run)], (H, W), half, levels)
-        slots = [lk.first[j] + np.arange(len(i)) for j, i in enumerate(run)]
+        lk = _LKMosaic(refs.grey, refs.gid[run], q[run], Ainv[run], (H, W), half, levels)
+        slots = lk.layout.slot
     else:
-        slots = [lk.first[j] + i for j, i in enumerate(run)]
-    pos = [np.asarray(g.pred, np.float32).copy() for g in groups]
-    out, st = lk.align(np.concatenate(slots), cur, np.concatenate([p[i] for p, i in zip(pos, run)]))
-    out_at = np.cumsum([0] + [len(i) for i in run])
-    matches = []
-    for j, (g, i) in enumerate(zip(groups, run)):
-        o, s_ = out[out_at[j]:out_at[j + 1]], st[out_at[j]:out_at[j + 1]]
-        ok = np.zeros(len(g.q), bool)
-        p = pos[j]
-        ok[i] = s_ & np.all(np.isfinite(o), 1) & (np.abs(o - p[i]).max(axis=1) <= search)
-        p[i] = np.where(ok[i, None], o, p[i])
-        # A point more than ``search`` + 1 px outside the frame is scored at a stand-in place inside
-        # it: OpenCV samples outside the image about five times slower, and such scores are junk.
-        far = np.any((p < -(search + 1)) | (p > np.array([W, H]) + search), axis=1)
-        at = np.where(far[:, None], np.clip(p, half + 2, np.array([W, H]) - half - 3), p) if far.any() else p
-        m = score(g.ref_blur, g.q, Ainv[j], cur, cur_blur, at, half, t_c[j], t_c[j].shape[2], texture[j],
-                  blur_below, min_texture)
-        m.pos, m.ok = p, ok
-        matches.append(m)
-    return matches
+        slots = lk.layout.slot[run]
+    pos = np.asarray(pred, np.float32).copy()
+    ok = np.zeros(n, bool)
+    if len(run):
+        o, s_ = lk.align(slots, cur, pos[run])
+        ok[run] = s_ & np.all(np.isfinite(o), 1) & (np.abs(o - pos[run]).max(axis=1) <= search)
+        pos[run] = np.where(ok[run, None], o, pos[run])
+    # A point more than ``search`` + 1 px outside the frame is scored at a stand-in place inside
+    # it: OpenCV samples outside the image about five times slower, and such scores are junk.
+    far = np.any((pos < -(search + 1)) | (pos > np.array([W, H]) + search), axis=1)
+    at = np.where(far[:, None], np.clip(pos, half + 2, np.array([W, H]) - half - 3), pos) if far.any() else pos
+    m = score(refs, q, Ainv, cur, cur_blur, at, half, t_c, lay, texture, blur_below, min_texture)
+    m.pos, m.ok = pos, ok
+    return m
 
 
 class _LKMosaic:
-    """Reference patches of one or more groups ``(ref, q (N, 2), Ainv (N, 2, 2))`` (each map current
-    -> reference offsets), as tiles of images the size of the frame (OpenCV's LK wants two images of
-    one size), aligned by pyramidal LK in the current frame; each group's tiles start on a row of
-    their own (``first``: its first tile). Each tile holds all the context that every pyramid
-    level's window, derivatives and smoothing read, so no point's solution depends on which points
-    share a mosaic or where its tile lies; points that do not fit one frame-sized image go to the
-    next (padding the current frame would change how LK treats its edges). The pitch is a multiple
-    of two per level, so a tile centre lies at the same sub-pixel place at every level."""
+    """Reference patches of points ``q`` (N, 2) of reference frames ``imgs[gid]``, each through its
+    map ``Ainv`` (N, 2, 2) (current -> reference offsets), as tiles of images the size of the frame
+    (OpenCV's LK wants two images of one size), aligned by pyramidal LK in the current frame; each
+    group's tiles start on a row of their own (:class:`._tiles.Layout`). Each tile holds all the
+    context that every pyramid level's window, derivatives and smoothing read, so no point's
+    solution depends on which points share a mosaic or where its tile lies; points that do not fit
+    one frame-sized image go to the next (padding the current frame would change how LK treats its
+    edges). The pitch is a multiple of two per level, so a tile centre lies at the same sub-pixel
+    place at every level."""
 
-    def __init__(self, groups: list[tuple[np.ndarray, np.ndarray, np.ndarray]], size: tuple[int, int], half: int,
-                 levels: int):
+    def __init__(self, imgs: Mapping[int, np.ndarray], gid: np.ndarray, q: np.ndarray, Ainv: np.ndarray,
+                 size: tuple[int, int], half: int, levels: int):
         H, W = size
         k = 2 ** levels
         # Context, pixels: the window plus a pixel for interpolation and one for the derivatives,
@@ -267,22 +219,16 @@ class _LKMosaic:
         self.cols = max(1, W // self.p)
         self.per = self.cols * max(1, H // self.p)  # tiles per frame-sized image
         self.size = size
-        parts, self.first, self._rows = [], [], []
-        row = 0
-        for ref, q, Ainv in groups:
-            self.first.append(row * self.cols)
-            self._rows.append(-(-len(q) // self.cols))
-            row += self._rows[-1]
-            if len(q):
-                mx, my = _maps(q, r, Ainv, self.cols, extra=k - 1)
-                parts.append(cv2.remap(ref, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE))
-        self.tiles = np.concatenate(parts) if parts else np.zeros((0, self.cols * self.p), np.uint8)
+        self.layout = Layout.of(gid, len(q), self.cols)
+        if len(q):
+            mx, my = _tiles.maps(self.layout, q, r, Ainv, extra=k - 1)
+            self.tiles = _tiles.remap(imgs, self.layout, mx, my)
+        else:
+            self.tiles = np.zeros((0, self.cols * self.p), np.uint8)
 
-    def centres(self, h: int, group: int = 0) -> np.ndarray:
-        """The centre (2h+1)^2 windows of a group's tiles as a (rows, 2h+1, cols, 2h+1) float32 stack."""
-        a = self.first[group] // self.cols * self.p
-        t = self.tiles[a:a + self._rows[group] * self.p]
-        return _centre(t.reshape(-1, self.p, self.cols, self.p), h, self.r).astype(np.float32)
+    def centres(self, h: int) -> np.ndarray:
+        """The centre (2h+1)^2 windows of the tiles as a (rows, 2h+1, cols, 2h+1) float32 stack."""
+        return _centre(self.tiles.reshape(-1, self.p, self.cols, self.p), h, self.r).astype(np.float32)
 
     def align(self, idx: np.ndarray, cur: np.ndarray, pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Tiles ``idx`` aligned in ``cur`` from ``pred`` (len(idx), 2) -> (positions, converged)."""
@@ -321,36 +267,39 @@ def inverse(A: np.ndarray) -> np.ndarray:
     return (inv / det[:, None, None]).astype(A.dtype)
 
 
-def score(ref_blur: np.ndarray, q: np.ndarray, Ainv: np.ndarray, cur: np.ndarray, cur_blur: np.ndarray,
-          pos: np.ndarray, half: int, t_c: np.ndarray, cols: int, texture: np.ndarray, blur_below: float = 1.0,
+def score(refs: Refs, q: np.ndarray, Ainv: np.ndarray, cur: np.ndarray, cur_blur: np.ndarray, pos: np.ndarray,
+          half: int, t_c: np.ndarray, lay: Layout, texture: np.ndarray, blur_below: float = 1.0,
           min_texture: float = 0.0) -> Match:
-    """The match (``ok`` all True) of templates ``t_c`` (a :func:`mosaic` stack, ``cols`` to a row,
-    of (2 half + 1)^2 tiles: the reference patches at ``q`` warped by the inverse of ``Ainv``, with
-    ``texture`` (N,)) with ``cur`` at ``pos``. The blurred and the centre scores are computed only
-    for templates with at least ``min_texture``, the blurred one only where the sharp score is below
-    ``blur_below``: they are only read there (a textured point is judged covered when both its sharp
-    and blurred scores are low; a texture-poor one by its mean and spread). Elsewhere both equal the
-    sharp score. On fr1_rpy five in six scored points are texture-poor, and the blurred score was a
-    quarter of the tracker's time."""
+    """The match (``ok`` all True) of templates ``t_c`` (a :func:`._tiles.mosaic` stack in layout
+    ``lay`` of (2 half + 1)^2 tiles: the reference patches at ``q`` warped by the inverse of
+    ``Ainv``, with ``texture`` (N,)) with ``cur`` at ``pos``. The blurred and the centre scores are
+    computed only for templates with at least ``min_texture``, the blurred one only where the sharp
+    score is below ``blur_below``: they are only read there (a textured point is judged covered
+    when both its sharp and blurred scores are low; a texture-poor one by its mean and spread).
+    Elsewhere both equal the sharp score. On fr1_rpy five in six scored points are texture-poor,
+    and the blurred score was a quarter of the tracker's time."""
     n = len(q)
     w = _weights(half)
-    cur_c = mosaic(cur, pos, half, cols=cols)
+    cur_c = _tiles.mosaic(cur, lay, pos, half)
     (mt, st_), (mc, sc) = stats = _stats(t_c, w), _stats(cur_c, w)
-    sharp = ncc(t_c, cur_c, w, stats)[:n]
+    sharp = ncc(t_c, cur_c, w, stats)[lay.slot]
     blurred = sharp.copy()
     textured = texture >= min_texture
     low = np.flatnonzero((sharp < blur_below) & textured)
     if len(low):
         # Blurring then warping the reference equals warping then blurring for the mild maps used here.
-        t_b = mosaic(ref_blur, q[low], half + 2, Ainv[low])
-        c_b = mosaic(cur_blur, pos[low], half + 2)
-        blurred[low] = ncc(t_b, c_b, _weights(half + 2))[:len(low)]
+        lb = Layout.of(refs.gid[low], len(low))
+        t_b = _tiles.mosaic(refs.blur, lb, q[low], half + 2, Ainv[low])
+        c_b = _tiles.mosaic(cur_blur, lb, pos[low], half + 2)
+        blurred[low] = ncc(t_b, c_b, _weights(half + 2))[lb.slot]
     centre = sharp.copy()
     tx = np.flatnonzero(textured)
     if len(tx):
-        centre[tx] = ncc(_pick(_centre(t_c, CENTRE), tx), _pick(_centre(cur_c, CENTRE), tx), _weights(CENTRE))
+        k = lay.slot[tx]
+        centre[tx] = ncc(_pick(_centre(t_c, CENTRE), k), _pick(_centre(cur_c, CENTRE), k), _weights(CENTRE))
     return Match(pos=np.asarray(pos, np.float32), ok=np.ones(n, bool), score=sharp, score_blur=blurred,
-                 score_centre=centre, texture=texture, mean_change=np.abs(mc - mt)[:n], sd_rise=(sc - st_)[:n])
+                 score_centre=centre, texture=texture, mean_change=np.abs(mc - mt)[lay.slot],
+                 sd_rise=(sc - st_)[lay.slot])
 
 
 def difference(ref: np.ndarray, q: np.ndarray, A: np.ndarray, cur: np.ndarray, pos: np.ndarray, half: int
@@ -359,23 +308,25 @@ def difference(ref: np.ndarray, q: np.ndarray, A: np.ndarray, cur: np.ndarray, p
     warped by ``A`` (reference -> current offsets) and ``cur`` at ``pos``."""
     if not len(q):
         return np.zeros(0, np.float32)
-    cols = _square(len(q))
-    t = mosaic(ref, q, half, inverse(A), cols=cols)
-    c = mosaic(cur, pos, half, cols=cols)
-    return _wsum(np.abs(t - c), _weights(half))[:len(q)]
+    lay = Layout.of(None, len(q))
+    t = _tiles.mosaic(ref, lay, q, half, inverse(A))
+    c = _tiles.mosaic(cur, lay, pos, half)
+    return _wsum(np.abs(t - c), _weights(half))[lay.slot]
 
 
-def side_score(ref: np.ndarray, q: np.ndarray, A: np.ndarray, cur: np.ndarray, pos: np.ndarray, half: int
-               ) -> np.ndarray:
-    """(N,) the best zero-normalised cross-correlation of the reference patches at ``q`` warped by
-    ``A`` with ``cur`` at ``pos`` over the top, bottom, left and right halves of the window, each with
-    the centre line (uniform weights): an occluding edge covers one side of a window, so the point
-    shows while the other side still matches. Computed apart from :func:`score` for the few points
-    that need it (for every textured point it was a twentieth of the tracker's time)."""
+def side_score(refs: Mapping[int, np.ndarray], gid: np.ndarray, q: np.ndarray, A: np.ndarray, cur: np.ndarray,
+               pos: np.ndarray, half: int) -> np.ndarray:
+    """(N,) the best zero-normalised cross-correlation of the reference patches at ``q`` (of frames
+    ``refs[gid]``) warped by ``A`` with ``cur`` at ``pos`` over the top, bottom, left and right halves
+    of the window, each with the centre line (uniform weights): an occluding edge covers one side of
+    a window, so the point shows while the other side still matches. Computed apart from
+    :func:`score` for the few points that need it (for every textured point it was a twentieth of
+    the tracker's time)."""
     if not len(q):
         return np.zeros(0, np.float32)
-    a = mosaic(ref, q, half, inverse(A), cols=1)[:, :, 0]  # (N, S, S): one tile a row
-    b = mosaic(cur, pos, half, cols=1)[:, :, 0]
+    lay = Layout.of(gid, len(q), cols=1)  # one tile a row
+    a = _tiles.mosaic(refs, lay, q, half, inverse(A))[:, :, 0][lay.slot]  # (N, S, S)
+    b = _tiles.mosaic(cur, lay, pos, half)[:, :, 0][lay.slot]
     c = a.shape[1] // 2
     best = np.full(len(a), -1.0, np.float32)
     for rows, cols in ((slice(0, c + 1), slice(None)), (slice(c, None), slice(None)),
@@ -387,14 +338,15 @@ def side_score(ref: np.ndarray, q: np.ndarray, A: np.ndarray, cur: np.ndarray, p
     return best
 
 
-def search(ref_blur: np.ndarray, q: np.ndarray, A: np.ndarray, cur_blur: np.ndarray, pred: np.ndarray,
-           half: int, radius: int, step: int = 2, exclude: int = 2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Exhaustive NCC search (``cv2.matchTemplate``) of each warped reference patch within ``radius``
-    pixels of ``pred``, on the blurred images sampled every ``step`` pixels: the wide re-find of a point
-    whose prediction is too far off for LK (after a long occlusion the prediction can be tens of pixels
-    off). Returns (positions (N, 2), best score (N,), margin (N,)): the margin is the best score minus
-    the best one more than ``exclude`` samples away, so repeated texture (two equally good places)
-    reads as ambiguous."""
+def search(ref_blurs: Mapping[int, np.ndarray], gid: np.ndarray, q: np.ndarray, A: np.ndarray,
+           cur_blur: np.ndarray, pred: np.ndarray, half: int, radius: int, step: int = 2, exclude: int = 2
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exhaustive NCC search (``cv2.matchTemplate``) of each warped reference patch (of frames
+    ``ref_blurs[gid]``) within ``radius`` pixels of ``pred``, on the blurred images sampled every
+    ``step`` pixels: the wide re-find of a point whose prediction is too far off for LK (after a
+    long occlusion the prediction can be tens of pixels off). Returns (positions (N, 2), best score
+    (N,), margin (N,)): the margin is the best score minus the best one more than ``exclude``
+    samples away, so repeated texture (two equally good places) reads as ambiguous."""
     n = len(q)
     pos = np.asarray(pred, np.float32).copy()
     best = np.full(n, -1.0, np.float32)
@@ -409,9 +361,12 @@ def search(ref_blur: np.ndarray, q: np.ndarray, A: np.ndarray, cur_blur: np.ndar
     m = -(-radius // step) + k
     tiles = cv2.remap(cur_blur, *(np.ascontiguousarray(x) for x in _tile_maps(pred, m, step)), cv2.INTER_LINEAR,
                       borderMode=cv2.BORDER_REPLICATE).reshape(n, 2 * m + 1, 2 * m + 1)
-    tmpl = cv2.remap(ref_blur, np.ascontiguousarray(t_maps[..., 0].reshape(-1, 2 * k + 1)),
-                     np.ascontiguousarray(t_maps[..., 1].reshape(-1, 2 * k + 1)), cv2.INTER_LINEAR,
-                     borderMode=cv2.BORDER_REPLICATE).reshape(n, 2 * k + 1, 2 * k + 1)
+    lay = Layout.of(gid, n, cols=1)  # one template a row, each group's rows together
+    laid = np.empty_like(t_maps)
+    laid[lay.slot] = t_maps
+    s = 2 * k + 1
+    tmpl = _tiles.remap(ref_blurs, lay, np.ascontiguousarray(laid[..., 0].reshape(-1, s)),
+                        np.ascontiguousarray(laid[..., 1].reshape(-1, s))).reshape(n, s, s)[lay.slot]
     flat = tmpl.reshape(n, -1).std(axis=1) < 1e-3
     for i in np.flatnonzero(~flat):
         r = cv2.matchTemplate(tiles[i], tmpl[i], cv2.TM_CCOEFF_NORMED)

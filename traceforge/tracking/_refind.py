@@ -21,12 +21,8 @@ def surroundings_held(c: TrackConfig, st: State, t: int, idx: np.ndarray, labels
 
 
 def side_score(c: TrackConfig, fs, t, idx, qt, q, A, pos) -> np.ndarray:
-    """:func:`._patch.side_score` of points ``idx`` at ``pos`` in frame t, by reference frame."""
-    out = np.zeros(len(idx), np.float32)
-    for r in np.unique(qt[idx]):
-        sel = np.flatnonzero(qt[idx] == r)
-        out[sel] = _patch.side_score(fs.grey(r), q[idx[sel]], A[sel], fs.grey(t), pos[sel], c.half_window)
-    return out
+    """:func:`._patch.side_score` of points ``idx`` at ``pos`` in frame t."""
+    return _patch.side_score(fs.refs(qt[idx]).grey, qt[idx], q[idx], A, fs.grey(t), pos, c.half_window)
 
 
 def at_place(c: TrackConfig, align, fs, t: int, idx: np.ndarray, qt: np.ndarray, q: np.ndarray, A: np.ndarray,
@@ -60,14 +56,14 @@ def search(c: TrackConfig, align, fs, t: int, idx: np.ndarray, qt: np.ndarray, q
     other = np.all(np.isfinite(p_other), 1)
     for P_try, A_try, rows, is_other in ((pred, A, np.ones(len(idx), bool), False), (pred, A_pin, turned, False),
                                          (p_other, A_other, other, True)):
-        for r in np.unique(qt[idx[rows]]):
-            sel = np.flatnonzero(rows & (qt[idx] == r))
-            p, score, margin = _patch.search(fs.blurred(r), q[idx[sel]], A_try[sel], fs.blurred(t), P_try[sel],
-                                             c.half_window, c.refind_wide_px)
-            score = np.where(margin >= c.refind_margin, score, -1.0)
-            better = score > best[sel]
-            best[sel[better]], pos[sel[better]], A_best[sel[better]] = score[better], p[better], A_try[sel[better]]
-            by_other[sel[better]] = is_other
+        sel = np.flatnonzero(rows)
+        g = qt[idx[sel]]
+        p, score, margin = _patch.search(fs.refs(g).blur, g, q[idx[sel]], A_try[sel], fs.blurred(t), P_try[sel],
+                                         c.half_window, c.refind_wide_px)
+        score = np.where(margin >= c.refind_margin, score, -1.0)
+        better = score > best[sel]
+        best[sel[better]], pos[sel[better]], A_best[sel[better]] = score[better], p[better], A_try[sel[better]]
+        by_other[sel[better]] = is_other
     m = align(fs, t, idx, qt, q, A_best, pos, 3, 0)
     m.ok &= best >= c.ncc_pin
     return m, A_best, by_other

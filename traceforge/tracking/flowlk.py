@@ -347,7 +347,7 @@ class FlowLKTracker:
         return m.ok & (m.texture >= c.min_texture) & (m.score >= c.ncc_pin) & self._inside(m.pos)
 
     def _align(self, fs, t, idx, qt, q, A, pred, search, levels, skip=None) -> _patch.Match:
-        """Align points ``idx`` at ``pred`` in frame t, grouped by reference frame (shared images);
+        """Align points ``idx`` at ``pred`` in frame t, all reference frames at once (:mod:`._tiles`);
         points ``skip`` ((len(idx),) bool) are not aligned: their match is one of a point out of
         view (no texture, not pinned, its patch changed)."""
         if skip is not None and skip.any():
@@ -357,16 +357,8 @@ class FlowLKTracker:
         c = self.cfg
         ok = np.all(np.isfinite(pred), 1)
         safe = np.where(ok[:, None], pred, q[idx])  # a point with no prediction is scored but never pinned
-        sels = [np.flatnonzero(qt[idx] == r) for r in np.unique(qt[idx])]
-        groups = [_patch.Group(fs.grey(qt[idx[s[0]]]), fs.blurred(qt[idx[s[0]]]), q[idx[s]], A[s], safe[s])
-                  for s in sels]
-        parts = _patch.align_groups(groups, fs.grey(t), fs.blurred(t), c.half_window, search, levels,
-                                    min_texture=c.min_texture, blur_below=c.ncc_occluded)
-        if not parts:  # nothing to align (every point of the frame's grids is gone)
-            return _patch.out_of_view(np.zeros((0, 2)))
-        order = np.argsort(np.concatenate(sels))
-        m = _patch.Match(*(np.concatenate([getattr(p, f) for p in parts])[order]
-                           for f in _patch.Match.__dataclass_fields__))
+        m = _patch.align_refs(fs.refs(qt[idx]), q[idx], A, fs.grey(t), fs.blurred(t), safe, c.half_window, search,
+                              levels, min_texture=c.min_texture, blur_below=c.ncc_occluded)
         m.ok &= ok
         return m
 
