@@ -242,6 +242,14 @@ class TrackConfig:
     takes that point's track (offset through its affine map) instead of being tracked again
     (:mod:`traceforge.tracking._share`: with a camera at rest every background point of a later
     grid); 0 tracks every grid by itself."""
+    still_grey: float = 1.0
+    """flowlk: a point pinned a frame ago whose flow is below ``still_flow_px`` and whose blurred patch
+    differs from the one of the frame it was last aligned in by less than this (grey levels,
+    centre-weighted mean; nowhere by more than 6x this) keeps its place, visibility and confidence
+    without being aligned again (:mod:`traceforge.tracking._still`: a camera at rest); 0 aligns
+    every point in every frame."""
+    still_flow_px: float = 0.1
+    """flowlk: ... and the largest flow, working pixels, at which it may be held."""
     model_reach_px: float = 20.0
     """flowlk: softening distance, working pixels, of the inverse-square weights that spread pinned
     points' residuals from the homography to their neighbours."""

@@ -13,10 +13,13 @@ with the layout.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
+
+MAX_ROWS = 32766  # cv2.remap's limit on a map's rows (SHRT_MAX - 1)
 
 
 def _square(n: int) -> int:
@@ -82,16 +85,19 @@ def maps(layout: Layout, centres: np.ndarray, r: int, A: np.ndarray | None, extr
             np.ascontiguousarray(my).reshape(rows * s, cols * s))
 
 
-def remap(imgs: np.ndarray | list[np.ndarray], layout: Layout, mx: np.ndarray, my: np.ndarray) -> np.ndarray:
+def remap(imgs: np.ndarray | Mapping[int, np.ndarray], layout: Layout, mx: np.ndarray, my: np.ndarray
+          ) -> np.ndarray:
     """The mosaic (rows S, cols S) sampled with maps ``mx``, ``my`` (bilinear, border replicated):
     from one image, or band by band from ``imgs[group]`` (one image a group, by group id)."""
-    if isinstance(imgs, np.ndarray):
-        return cv2.remap(imgs, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     s = mx.shape[0] // max(layout.rows, 1)
-    out = np.empty(mx.shape, imgs[layout.bands[0][0]].dtype if layout.bands else np.uint8)
-    for g, a, b in layout.bands:
-        band = slice(a * s, b * s)
-        cv2.remap(imgs[g], mx[band], my[band], cv2.INTER_LINEAR, dst=out[band], borderMode=cv2.BORDER_REPLICATE)
+    one = isinstance(imgs, np.ndarray)
+    out = np.empty(mx.shape, imgs.dtype if one else imgs[layout.bands[0][0]].dtype if layout.bands else np.uint8)
+    step = max(1, MAX_ROWS // s)  # tile rows a call: cv2.remap takes maps of fewer than 32767 rows
+    for g, a, b in ((None, 0, layout.rows),) if one else layout.bands:
+        for i in range(a, b, step):
+            band = slice(i * s, min(b, i + step) * s)
+            cv2.remap(imgs if one else imgs[g], mx[band], my[band], cv2.INTER_LINEAR, dst=out[band],
+                      borderMode=cv2.BORDER_REPLICATE)
     return out
 
 

@@ -60,7 +60,7 @@ import numpy as np
 from ..config import Config
 from ..registry import TRACKERS
 from ..types import Clip, Tracks
-from . import _layers, _looks, _mesh, _patch, _planes, _refind, _share
+from . import _layers, _looks, _mesh, _patch, _planes, _refind, _share, _still
 from ._frames import FrameStore, to_source, to_work, work_scale
 from ._state import State, layer_labels
 
@@ -126,13 +126,18 @@ class FlowLKTracker:
         st.layers = {int(r): _layers.Layers(N, outlier_px=c.model_outlier_px) for r in np.unique(qt)}
         st.sort_neighbours(q, qt)
         self._share = sh = _share.Shared(N, c.share_px)
+        still = _still.Still(N, c.half_window, c.still_grey, c.still_flow_px)
         for t in range(T):
             act = np.flatnonzero((qt < t) & ~sh.on)
             if len(act):
-                self._step(fs, t, act, qt, q, st)
-                _mesh.mesh_affine(self.cfg, st, t, act, qt, q)
-                held = act[st.pinned(t, c.pinned_conf)[act]]
+                kept = self._hold(fs, t, act, qt, q, st, still)
+                run = act[~np.isin(act, kept)]
+                self._step(fs, t, run, qt, q, st, kept)
+                _mesh.mesh_affine(self.cfg, st, t, run, qt, q)
+                pinned = st.pinned(t, c.pinned_conf)
+                held = act[pinned[act]]
                 st.A_pin[held] = st.A[held]
+                still.keep(fs.blurred(t), run, st.P[t, run])
                 sh.fill(st, t, qt)
             new = np.flatnonzero(qt == t)
             if len(new) and t > 0:
@@ -149,7 +154,37 @@ class FlowLKTracker:
             uv[qt[k], k] = quv[k]
         return Tracks(uv=uv.astype(np.float32), vis=vis, tracker="flowlk", conf=np.where(vis, st.conf, 0.0))
 
-    def _step(self, fs: FrameStore, t: int, act: np.ndarray, qt, q, st: State) -> None:
+    def _hold(self, fs: FrameStore, t: int, act: np.ndarray, qt: np.ndarray, q: np.ndarray, st: State,
+              still: _still.Still) -> np.ndarray:
+        """The points of ``act`` held in frame t where they were (:mod:`._still`), their state
+        (place, visibility, confidence; the map is kept) carried over from frame t - 1."""
+        c = self.cfg
+        cand = act[still.has[act]] if t > 0 and c.still_grey > 0 else act[:0]
+        # A point outside the frame is not held: its patch there is the border's, and its place a
+        # prediction that must follow its layer until it comes back into view.
+        cand = cand[self._inside(st.P[t - 1, cand])]
+        if not len(cand):
+            return cand
+        # A point not pinned by its own texture (carried, or hidden) has a place that is its layer's
+        # prediction, and a plain patch or a resting occluder says nothing of where that layer
+        # goes: it is held only on the static layer of a grid whose static map is exact (a camera
+        # at rest). Holding every hidden point cost the synthetic hard scene's re-finds
+        # 0.90 -> 0.898 (a box carried behind a still occluder stopped with it).
+        labels = layer_labels(st, qt)
+        exact = _looks.exact_grids(st, t - 1, qt, q, labels, st.pinned(t - 1, c.pinned_conf))
+        still_layer = np.isin(qt[cand], list(exact)) & (labels[cand] == 0) & ~st.moving[cand]
+        cand = cand[st.pinned(t - 1, c.pinned_conf)[cand] | still_layer]
+        if not len(cand):
+            return cand
+        p = st.P[t - 1, cand]
+        k = cand[still.held(fs.blurred(t), cand, p, fs.sample_flow(t - 1, t, p))]
+        st.P[t, k], st.vis[t, k], st.conf[t, k] = st.P[t - 1, k], st.vis[t - 1, k], st.conf[t - 1, k]
+        st.last_seen[k[st.vis[t, k]]] = t
+        return k
+
+    def _step(self, fs: FrameStore, t: int, act: np.ndarray, qt, q, st: State, kept: np.ndarray) -> None:
+        """Frame t of points ``act``; points ``kept`` were held where they were (:meth:`_hold`) and
+        count, where pinned, in their grids' layer fits."""
         c = self.cfg
         prev = st.P[t - 1, act]
         known = np.all(np.isfinite(prev), 1)
@@ -167,8 +202,9 @@ class FlowLKTracker:
         st.P[t, act[pin1]], st.A[act[pin1]] = m1.pos[pin1], A_f[pin1]
         st.vis[t, act[pin1]], st.conf[t, act[pin1]] = True, np.clip(m1.score[pin1], 0, 1)
         self._share.fill(st, t, qt)  # derived points whose source pinned count in their layers' fits
-        dp = np.flatnonzero(self._share.on & (qt < t) & st.pinned(t, c.pinned_conf))
-        for r in np.unique(qt[act]):
+        dp = np.union1d(np.flatnonzero(self._share.on & (qt < t) & st.pinned(t, c.pinned_conf)),
+                        kept[st.pinned(t, c.pinned_conf)[kept]])
+        for r in np.unique(qt[np.concatenate([act, kept])]):
             on = np.union1d(act[pin1 & (qt[act] == r)], dp[qt[dp] == r])
             lay = st.layers[r]
             lay.fit(t, q, st.P[t], on)
