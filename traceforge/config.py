@@ -243,11 +243,11 @@ class TrackConfig:
     (:mod:`traceforge.tracking._share`: with a camera at rest every background point of a later
     grid); 0 tracks every grid by itself."""
     still_grey: float = 1.0
-    """flowlk: a point pinned a frame ago whose flow is below ``still_flow_px`` and whose blurred patch
-    differs from the one of the frame it was last aligned in by less than this (grey levels,
-    centre-weighted mean; nowhere by more than 6x this) keeps its place, visibility and confidence
-    without being aligned again (:mod:`traceforge.tracking._still`: a camera at rest); 0 aligns
-    every point in every frame."""
+    """flowlk: a point whose flow is below ``still_flow_px`` and whose blurred patch differs from the
+    one of the frame it was last measured in by less than this (grey levels, centre-weighted mean;
+    nowhere by more than 6x this) keeps its place, visibility and confidence without being
+    measured again (:mod:`traceforge.tracking._still`: a camera at rest; a point not pinned by its
+    own texture only on an exact static layer); 0 measures every point in every frame."""
     still_flow_px: float = 0.1
     """flowlk: ... and the largest flow, working pixels, at which it may be held."""
     model_reach_px: float = 20.0

@@ -40,10 +40,14 @@ def score(seq, share_px: float) -> dict:
 
 def test_a_camera_at_rest_tracks_only_what_moves_again(scene):
     """A static camera, a box that slides and turns, a pole that sweeps past: the later grids'
-    background points take the first grid's tracks. Measured: 77 % of the later grids' points
-    derived; median error 0.005 px (0.004 with every grid tracked by itself), within 2 px 0.972
-    (0.968), visibility agreement 0.949 (0.954), lowest grid 0.906 (0.922): a derived point is
-    hidden where its source is."""
+    background points take the first grid's tracks. Measured: 88 % of the later grids' points
+    derived; median error 0.015 px (0.014 with every grid tracked by itself), within 2 px 0.972
+    (0.969), visibility agreement 0.950 (0.953), lowest grid 0.907 (0.916): a derived point is
+    hidden where its source is. With no point held where its evidence did not change
+    (``track.still_grey`` 0, :mod:`traceforge.tracking._still`) the medians are 0.005 and 0.004 px:
+    a held point keeps the place of the alignment it was last measured by, which stops at LK's
+    0.03 px criterion, instead of refining it frame after frame; the rest is as close (0.972,
+    0.949, 0.906)."""
     seq = scene(width=W, height=H, n_frames=T, camera="static", object_motion=[(4, 40)], turn_deg=30.0,
                 plain=True, occluder=(8, 40), seed=7)
     shared, alone = score(seq, 1.0), score(seq, 0.0)
