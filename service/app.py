@@ -23,6 +23,7 @@ from fastapi.responses import JSONResponse, Response
 from traceforge.workers.jobs import JobStore
 from traceforge.workers.stores import open_store
 from traceforge.workers.layout import incoming_dir
+from traceforge.workers.storage import open_storage
 
 from .auth import Authenticator
 from .http_rules import HttpRules
@@ -65,6 +66,16 @@ def clean_incoming(data_dir: Path, max_age_s: float = 6 * 3600) -> int:
     return n
 
 
+def _answer_store_outages(app: FastAPI) -> None:
+    """With ``--store``: a request the object store could not serve (after a few seconds of retries)
+    is 503 with one line naming no bucket, key or credential (the log has the URL)."""
+    from traceforge.workers.objstore import StoreUnavailable
+
+    @app.exception_handler(StoreUnavailable)
+    async def _unavailable(_request, e: StoreUnavailable) -> JSONResponse:
+        return JSONResponse({"detail": f"{e}; try again later"}, status_code=503)
+
+
 def create_app(settings: ServiceSettings, store: JobStore | None = None) -> FastAPI:
     """The ASGI app for ``settings`` (the store is opened here unless given)."""
     store = store or open_store(settings.data_dir, settings.db_url)
@@ -96,6 +107,9 @@ def create_app(settings: ServiceSettings, store: JobStore | None = None) -> Fast
     app.state.settings = settings
     app.state.store = store
     app.state.auth = authenticator
+    app.state.files = open_storage(settings.data_dir, settings.store_url)
+    if settings.store_url:
+        _answer_store_outages(app)
 
     @app.get("/healthz", tags=["service"], summary="liveness and store reachability (no auth)",
              responses={503: {"description": "the job store is unreachable"}})

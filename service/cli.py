@@ -32,8 +32,13 @@ def cmd_serve(args: argparse.Namespace) -> int:
     from .header_timeout import header_timeout_protocol
     from .settings import ServiceSettings
 
-    settings = ServiceSettings.from_env(args.data, args.db, max_upload_bytes=int(args.max_upload_mb * 2**20),
+    settings = ServiceSettings.from_env(args.data, args.db, store_url=args.store,
+                                        max_upload_bytes=int(args.max_upload_mb * 2**20),
                                         max_attempts=args.max_attempts, upload_idle_s=args.upload_idle_s)
+    if args.store:  # one cheap listing: a missing bucket or refused credentials is one line and exit 2
+        from traceforge.workers.storage import open_storage
+
+        open_storage(args.data, args.store).check()
     store = open_store(args.data, args.db)  # creates the schema before any worker polls it
     app = create_app(settings, store)
     workers = None

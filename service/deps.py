@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import re
-import shutil
 from typing import Any, Callable
 
 from fastapi import Depends, HTTPException, Request
@@ -55,8 +54,14 @@ def job_paths(request: Request, job_id: str) -> JobPaths:
     return JobPaths(settings_of(request).data_dir, job_id)
 
 
+def files_of(request: Request):
+    """Where jobs' inputs and results live: :class:`traceforge.workers.storage.LocalStorage` (the data
+    folder) or, with ``--store``, :class:`traceforge.workers.objstore.ObjectStorage`."""
+    return request.app.state.files
+
+
 def remove_job_files(request: Request, job_id: str) -> None:
-    shutil.rmtree(job_paths(request, job_id).root, ignore_errors=True)
+    files_of(request).remove_job(job_id)
 
 
 async def in_thread(fn: Callable[..., Any], *args: Any) -> Any:

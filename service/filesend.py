@@ -5,13 +5,22 @@ overlapping ranges merged) but answers 416 as soon as one range of a set starts 
 ignores ``If-None-Match``. :func:`send_file` adds both: ranges that cannot be satisfied are dropped
 from the set (416 only when none is left), and a request whose ``If-None-Match`` matches the file's
 current ``ETag`` (or is ``*``) gets 304 with no body.
+
+A result in object storage (``serve --store``) is sent by the same code: its object's size and
+modification time stand for the file's ``stat``, and the ranges are read through the object's file
+(seek, then ranged reads of what is asked), never by downloading the whole object.
 """
 
 from __future__ import annotations
 
 import os
 import re
+import stat
+from contextlib import asynccontextmanager
 from pathlib import Path
+from typing import Any
+
+import anyio.to_thread
 
 from fastapi import HTTPException, Request
 from fastapi.responses import FileResponse, Response
@@ -75,13 +84,63 @@ class _RangeFileResponse(FileResponse):
         await super().__call__(scope, receive, send)
 
 
-def send_file(request: Request, path: Path, media_type: str, filename: str | None = None) -> Response:
-    """``path`` as a response to ``request``: 200, 206 for ranges, 304 for a matching ``If-None-Match``."""
-    try:
-        st = os.stat(path)
-    except FileNotFoundError:  # removed (DELETE, or from storage) since the route found it
-        raise HTTPException(410, "the file was removed from storage") from None
-    response = _RangeFileResponse(path, media_type=media_type, filename=filename, stat_result=st)
+class _AsyncObject:
+    """An object-storage file (blocking reads) as the async file :class:`FileResponse` reads."""
+
+    def __init__(self, f: Any):
+        self.f = f
+
+    async def seek(self, offset: int) -> None:
+        await anyio.to_thread.run_sync(self.f.seek, offset)
+
+    async def read(self, n: int) -> bytes:
+        return await anyio.to_thread.run_sync(self.f.read, n)
+
+    async def aclose(self) -> None:
+        await anyio.to_thread.run_sync(self.f.close)
+
+
+class _ObjectFileResponse(_RangeFileResponse):
+    """A stored object (:class:`traceforge.workers.objstore.ObjectRef`) sent as FileResponse sends a
+    file: the same headers, ranges, range sets and 416; reads of 1 MiB (each one ranged GET)."""
+
+    chunk_size = 1 << 20
+
+    def __init__(self, ref: Any, **kw: Any):
+        super().__init__(ref.path, **kw)
+        self.ref = ref
+
+    @asynccontextmanager
+    async def _open_file(self):  # FileResponse's own opener reads a local path
+        f = _AsyncObject(await anyio.to_thread.run_sync(self.ref.open))
+        try:
+            yield f, self.stat_result
+        finally:
+            with anyio.CancelScope(shield=True):
+                await f.aclose()
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        ext = scope.get("extensions") or {}
+        if "http.response.pathsend" in ext:  # a server's pathsend would look for a local file
+            scope = dict(scope, extensions={k: v for k, v in ext.items() if k != "http.response.pathsend"})
+        await super().__call__(scope, receive, send)
+
+
+def _object_stat(ref: Any) -> os.stat_result:
+    return os.stat_result((stat.S_IFREG | 0o644, 0, 0, 1, 0, 0, ref.size, ref.mtime, ref.mtime, ref.mtime))
+
+
+def send_file(request: Request, path: Path | Any, media_type: str, filename: str | None = None) -> Response:
+    """``path`` (a local file, or a stored object's reference) as a response to ``request``: 200, 206
+    for ranges, 304 for a matching ``If-None-Match``."""
+    if isinstance(path, os.PathLike):
+        try:
+            st = os.stat(path)
+        except FileNotFoundError:  # removed (DELETE, or from storage) since the route found it
+            raise HTTPException(410, "the file was removed from storage") from None
+        response = _RangeFileResponse(path, media_type=media_type, filename=filename, stat_result=st)
+    else:
+        response = _ObjectFileResponse(path, media_type=media_type, filename=filename, stat_result=_object_stat(path))
     inm = request.headers.get("if-none-match")
     if inm is not None and request.method in ("GET", "HEAD") and etag_matches(inm, response.headers["etag"]):
         kept = {k: v for k, v in response.headers.items() if k in _NOT_MODIFIED_KEEP}

@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import re
+from pathlib import PurePosixPath
 
 from fastapi import APIRouter, Depends, HTTPException, Path, Request
 from fastapi.responses import FileResponse, HTMLResponse, Response
 
 from traceforge.workers.jobs import SUCCEEDED, Job
-from traceforge.schema import MANIFEST, read_manifest
+from traceforge.workers.layout import ARCHIVE
+from traceforge.schema import MANIFEST
 
-from .deps import current_owner, job_paths, owned_job
+from .deps import current_owner, files_of, owned_job
 from .filesend import send_file
 from .openapi_responses import file_responses, responses
 
@@ -47,8 +49,8 @@ def _succeeded(request: Request, job_id: str, owner: str) -> Job:
             responses=file_responses({"application/x-tar": {}}))
 def archive(request: Request, job_id: str, owner: str = Depends(current_owner)) -> Response:
     job = _succeeded(request, job_id, owner)
-    path = job_paths(request, job_id).archive
-    if not path.is_file():
+    path = files_of(request).result(job).file(ARCHIVE)
+    if path is None:
         raise HTTPException(410, "the job's archive is missing from storage")
     # Built once before publication and never rewritten, so ranges of it are always consistent.
     return send_file(request, path, "application/x-tar", filename=f"{job.video_id}.tar")
@@ -58,8 +60,8 @@ def archive(request: Request, job_id: str, owner: str = Depends(current_owner)) 
             openapi_extra=_FILE_HEADERS, responses=file_responses({"application/json": {}}))
 def manifest(request: Request, job_id: str, owner: str = Depends(current_owner)) -> Response:
     job = _succeeded(request, job_id, owner)
-    path = job_paths(request, job_id).video_dir(job.video_id) / MANIFEST
-    if not path.is_file():
+    path = files_of(request).result(job).file(f"{job.video_id}/{MANIFEST}")
+    if path is None:
         raise HTTPException(410, "the job's manifest is missing from storage")
     return send_file(request, path, "application/json")
 
@@ -73,12 +75,11 @@ def chunk_file(request: Request, job_id: str, k: int = Path(ge=0, le=10_000_000)
                owner: str = Depends(current_owner)) -> Response:
     _check_name(file)
     job = _succeeded(request, job_id, owner)
-    paths = job_paths(request, job_id)
-    m = read_manifest(paths.video_dir(job.video_id))
-    chunks = (m or {}).get("chunks", [])
+    result = files_of(request).result(job)
+    chunks = (result.manifest() or {}).get("chunks", [])
     if k >= len(chunks):
         raise HTTPException(404, f"job has {len(chunks)} chunk(s); no chunk {k}")
-    return _serve(request, paths.video_dir(job.video_id), chunks[k]["triplets"][0], file, f"chunk {k}")
+    return _serve(request, result, job.video_id, chunks[k]["triplets"][0], file, f"chunk {k}")
 
 
 @router.get("/jobs/{job_id}/triplets/{key}/{file}", response_class=FileResponse, openapi_extra=_FILE_HEADERS,
@@ -89,12 +90,11 @@ def triplet_file(request: Request, job_id: str, key: str = Path(max_length=96), 
                  owner: str = Depends(current_owner)) -> Response:
     _check_name(file)
     job = _succeeded(request, job_id, owner)
-    paths = job_paths(request, job_id)
-    m = read_manifest(paths.video_dir(job.video_id))
-    keys = {t["key"] for t in (m or {}).get("triplets", [])}
+    result = files_of(request).result(job)
+    keys = {t["key"] for t in (result.manifest() or {}).get("triplets", [])}
     if key not in keys:  # only keys the manifest names: never a path built from the request
         raise HTTPException(404, f"job has no triplet {key!r} ({len(keys)} triplet(s); see its manifest)")
-    return _serve(request, paths.video_dir(job.video_id), key, file, f"triplet {key}")
+    return _serve(request, result, job.video_id, key, file, f"triplet {key}")
 
 
 # No response_class=HTMLResponse: it would document the JSON errors as text/html too.
@@ -105,8 +105,8 @@ def triplet_file(request: Request, job_id: str, key: str = Path(max_length=96), 
                                    s503="the report extra (matplotlib) is not installed")})
 def report(request: Request, job_id: str, owner: str = Depends(current_owner)) -> Response:
     job = _succeeded(request, job_id, owner)
-    folder = job_paths(request, job_id).video_dir(job.video_id)
-    if not (folder / "manifest.json").is_file():
+    result = files_of(request).result(job)
+    if result.file(f"{job.video_id}/{MANIFEST}") is None:
         raise HTTPException(410, "the job's output is missing from storage")
     try:
         import matplotlib  # noqa: F401  (the page's figures)
@@ -117,8 +117,9 @@ def report(request: Request, job_id: str, owner: str = Depends(current_owner)) -
 
     # Links go to this API's triplet files (they need the same bearer token as this page).
     try:
-        data = collect(folder, link=lambda vid, key, fld: f"/v1/jobs/{job_id}/triplets/{key}/{fld}")
-        page = render(data, title=f"TraceForge report: job {job_id} ({job.video_id})")
+        with result.local_folder() as folder:  # the folder itself, or a copy of it from the --store
+            data = collect(folder, link=lambda vid, key, fld: f"/v1/jobs/{job_id}/triplets/{key}/{fld}")
+            page = render(data, title=f"TraceForge report: job {job_id} ({job.video_id})")
     except FileNotFoundError:
         # Deleted (DELETE, or from storage) while the page was being made: gone, as for the downloads.
         raise HTTPException(410, "the job's output was removed while its report was being made") from None
@@ -130,10 +131,11 @@ def _check_name(file: str) -> None:
         raise HTTPException(400, f"invalid file name {file!r}: expected e.g. rgb.jpg, trace.npy or json")
 
 
-def _serve(request: Request, folder, key: str, file: str, what: str) -> Response:
-    path = folder / f"{key}.{file}"
-    # The name check already rules out separators; resolving guards against symlinks as well.
-    if not path.is_file() or path.resolve().parent != folder.resolve():
-        have = sorted(p.name[len(key) + 1:] for p in folder.glob(f"{key}.*"))
+def _serve(request: Request, result, video_id: str, key: str, file: str, what: str) -> Response:
+    name = f"{key}.{file}"
+    # The name check already rules out separators; the local result also refuses symlinks.
+    path = result.file(f"{video_id}/{name}")
+    if path is None:
+        have = [n[len(key) + 1:] for n in result.names(key)]
         raise HTTPException(404, f"{what} has no file {file!r}; it has: {', '.join(have)}")
-    return send_file(request, path, _MEDIA.get(path.suffix, "application/octet-stream"))
+    return send_file(request, path, _MEDIA.get(PurePosixPath(name).suffix, "application/octet-stream"))

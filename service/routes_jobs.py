@@ -5,9 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import os
 import re
-import shutil
 import uuid
 from pathlib import Path
 
@@ -15,9 +13,9 @@ from fastapi import APIRouter, Depends, Header, HTTPException, Query, Request
 from fastapi.responses import JSONResponse, Response
 
 from traceforge.workers.jobs import TERMINAL, IdempotencyConflict, Job, NewJob, StateError
-from traceforge.workers.layout import JobPaths, incoming_dir
+from traceforge.workers.layout import incoming_dir
 
-from .deps import current_owner, in_thread, owned_job, remove_job_files, settings_of, store_of
+from .deps import current_owner, files_of, in_thread, owned_job, remove_job_files, settings_of, store_of
 from .openapi_responses import responses
 from .options import JobOptions, OptionsError, parse_options
 from .upload import UPLOAD_EXTS, BodyIdleTimeout, Received, StorageFault, UploadError, idle_limited, receive_multipart, \
@@ -119,36 +117,31 @@ def _store_job(request: Request, owner: str, got: Received, opts: JobOptions, ki
     store = store_of(request)
     job_id = uuid.uuid4().hex
     name = safe_name(got.filename, kind)
-    paths = JobPaths(s.data_dir, job_id)
+    files = files_of(request)
     # Files first, row last: a worker can claim the job the moment its row exists.
-    dest = paths.input_dir / name
     assert got.tmp_path is not None
     try:
-        paths.input_dir.mkdir(parents=True, exist_ok=True)
-        os.replace(got.tmp_path, dest)
+        input_path = files.save_input(job_id, got.tmp_path, name, opts.sidecar())
         got.tmp_path = None
-        sidecar = opts.sidecar()
-        if sidecar is not None:
-            dest.with_suffix(".json").write_text(json.dumps(sidecar, indent=2) + "\n")
-    except OSError as e:  # jobs/ full or read-only: leave nothing behind (the caller removes the upload)
-        shutil.rmtree(paths.root, ignore_errors=True)
-        fault = StorageFault(e, paths.root)
+    except OSError as e:  # jobs/ (or the store) full or read-only: leave nothing behind (the caller removes the upload)
+        files.remove_job(job_id)
+        fault = StorageFault(e, files.location(job_id))
         raise HTTPException(fault.status, str(fault)) from None
     canonical = opts.canonical()
     idem_hash = hashlib.sha256(f"{got.sha256}\n{json.dumps(canonical, sort_keys=True)}".encode()).hexdigest()
-    new = NewJob(id=job_id, owner=owner, input_path=str(dest.relative_to(s.data_dir)), input_name=name,
+    new = NewJob(id=job_id, owner=owner, input_path=input_path, input_name=name,
                  input_bytes=got.size, video_id=_video_id(name), options=canonical, max_attempts=s.max_attempts,
                  idem_key=idem_key, idem_hash=idem_hash)
     try:
         job, created = store.create_job(new)
     except IdempotencyConflict as e:
-        shutil.rmtree(paths.root, ignore_errors=True)
+        files.remove_job(job_id)
         raise HTTPException(422, str(e)) from None
     except BaseException:
-        shutil.rmtree(paths.root, ignore_errors=True)
+        files.remove_job(job_id)
         raise
     if not created:
-        shutil.rmtree(paths.root, ignore_errors=True)
+        files.remove_job(job_id)
         return job, False
     store.add_counter("bytes_uploaded", got.size)
     store.add_counter("uploads", 1)
@@ -206,7 +199,7 @@ def cancel_job(request: Request, job_id: str, owner: str = Depends(current_owner
              responses=responses(401, 404, 409, 422, s409="not failed or canceled, or its input is gone"))
 def retry_job(request: Request, job_id: str, owner: str = Depends(current_owner)) -> Response:
     job = owned_job(request, job_id, owner)
-    if job.status in ("failed", "canceled") and not job.resolve_input(settings_of(request).data_dir).exists():
+    if job.status in ("failed", "canceled") and not files_of(request).input_exists(job):
         raise HTTPException(409, "the job's input file is gone; submit it again")
     try:
         job = store_of(request).retry(job_id)

@@ -20,6 +20,8 @@ class ServiceSettings:
 
     data_dir: Path
     db_url: str | None = None
+    store_url: str | None = None
+    """Object storage for inputs and results (``--store s3://bucket/prefix``); None: under ``data_dir``."""
     max_upload_bytes: int = int(DEFAULT_MAX_UPLOAD_MB * 2**20)
     """Largest accepted upload (the file part); larger ones get 413."""
     max_attempts: int = DEFAULT_MAX_ATTEMPTS

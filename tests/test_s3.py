@@ -1,15 +1,11 @@
 """`traceforge process s3://... --out s3://...` against a real S3 server: moto in server mode on
-127.0.0.1, started here by process id and stopped by it (no client call is mocked)."""
+127.0.0.1, started by process id and stopped by it (tests/s3server.py; no client call is mocked)."""
 
 from __future__ import annotations
 
 import json
-import os
-import signal
-import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -19,40 +15,15 @@ pytest.importorskip("moto.server", reason="needs moto[server] (the test extra)")
 
 from traceforge.synthetic.writers import write_tum, write_video  # noqa: E402
 
-SECRET = "tf-test-secret-7f3a9c"  # must never appear in an object, a log or an error
+from s3server import SECRET, free_port as _free_port, moto_env  # noqa: E402
+
 BUCKET = "tfbucket"
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="module")
 def s3_env(tmp_path_factory):
-    port = _free_port()
-    log = open(tmp_path_factory.mktemp("moto") / "moto.log", "wb")
-    proc = subprocess.Popen([sys.executable, "-m", "moto.server", "-H", "127.0.0.1", "-p", str(port)],
-                            stdout=log, stderr=subprocess.STDOUT)
-    env = dict(os.environ, AWS_ENDPOINT_URL=f"http://127.0.0.1:{port}", AWS_ACCESS_KEY_ID="tf-test-key",
-               AWS_SECRET_ACCESS_KEY=SECRET, AWS_DEFAULT_REGION="us-east-1", AWS_EC2_METADATA_DISABLED="true",
-               AWS_SHARED_CREDENTIALS_FILE="/nonexistent", AWS_CONFIG_FILE="/nonexistent")
-    try:
-        deadline = time.time() + 30
-        while True:
-            try:
-                socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
-                break
-            except OSError:
-                if time.time() > deadline or proc.poll() is not None:
-                    raise RuntimeError("moto server did not start")
-                time.sleep(0.1)
+    with moto_env(tmp_path_factory.mktemp("moto")) as env:
         yield env
-    finally:
-        os.kill(proc.pid, signal.SIGTERM)
-        proc.wait(timeout=10)
-        log.close()
 
 
 def _fs(env):

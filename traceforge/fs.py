@@ -44,13 +44,14 @@ def is_url(s: object) -> bool:
     return "://" in s and not s.startswith("file://")
 
 
-def open_url(url: str):
+def open_url(url: str, **options):
     """(file system, path without the protocol) for ``url``; a :class:`StorageError` when its
-    library is not installed."""
+    library is not installed. ``options`` go to the file system (e.g. ``use_listings_cache=False``
+    for a long-running process that must see other processes' writes)."""
     try:
         from fsspec.core import url_to_fs
 
-        return url_to_fs(url)
+        return url_to_fs(url, **options)
     except ImportError as e:  # fsspec names the package a protocol needs
         proto = url.split("://", 1)[0]
         extra = {"s3": "s3", "gs": "gcs", "gcs": "gcs", "az": "azure", "abfs": "azure"}.get(proto, "s3")

@@ -24,7 +24,11 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     logging.basicConfig(level=[logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)],
                         format="%(asctime)s %(levelname)s %(name)s[%(process)d]: %(message)s")
-    return run_worker(settings_from_args(args))
+    try:
+        return run_worker(settings_from_args(args))
+    except SETUP_ERRORS as e:  # e.g. --store names a bucket that is not there
+        print(f"traceforge worker: {e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -206,7 +206,9 @@ class JobStore(abc.ABC):
         """Run ``publish`` and mark the job succeeded in one transaction, only if the lease is ours.
 
         ``publish`` (the atomic rename of the attempt folder) runs while the row is locked, so a
-        job that lost its lease is never published; if it raises, nothing is marked."""
+        job that lost its lease is never published; if it raises, nothing is marked. A
+        ``summary["result_attempt"]`` is recorded as the published attempt (with ``--store``, the
+        attempt whose uploaded prefix readers read); by default the attempt count is."""
 
     @abc.abstractmethod
     def fail(self, job_id: str, token: str, error: str, retry: bool, backoff_s: float) -> str | None:

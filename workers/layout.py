@@ -191,3 +191,29 @@ def publish(attempt_dir: Path, result_dir: Path, video_id: str | None = None) ->
     _fsync_dir(result_dir.parent)
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)
+
+
+class AttemptDirError(OSError):
+    """The attempt folder cannot be made (storage not writable, full): fails the job at once."""
+
+
+def make_attempt_dir(work: Path) -> None:
+    try:
+        try:
+            work.mkdir(parents=True, exist_ok=False)
+        except FileNotFoundError:  # the empty attempts/ folder was just removed by the previous attempt
+            work.mkdir(parents=True, exist_ok=False)
+    except FileExistsError:
+        # Claim numbers are never reused, so this is a restored or hand-copied data folder: not the
+        # storage's fault, and the next claim gets a fresh number (a transient failure).
+        raise RuntimeError(f"attempt folder {work.name} already exists; the next attempt uses a new one") from None
+    except OSError as e:
+        raise AttemptDirError(f"cannot create the job's work folder on the server ({e.strerror or e}); "
+                              "the server's data folder is not writable or full") from e
+
+
+def numbered_dirs(folder: Path) -> list[tuple[int, Path]]:
+    try:
+        return [(int(p.name), p) for p in folder.iterdir() if p.name.isdigit()]
+    except OSError:
+        return []

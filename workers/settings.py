@@ -31,6 +31,8 @@ class WorkerSettings:
 
     data_dir: Path
     db_url: str | None = None
+    store_url: str | None = None
+    """Object storage for inputs and results (``s3://bucket/prefix``); None keeps them in ``data_dir``."""
     config_path: Path | None = None
     """Base pipeline config (JSON/TOML); a job's own ``config`` option is merged over it."""
     config_set: tuple[str, ...] = ()
@@ -69,6 +71,15 @@ class WorkerSettings:
                              "or every job would be re-queued while it runs")
 
 
+def store_url(raw: str) -> str:
+    """``--store``'s value: an object-storage URL naming at least a bucket (``s3://bucket[/prefix]``)."""
+    raw = raw.strip()
+    proto, sep, rest = raw.partition("://")
+    if not sep or not proto.isalnum() or proto == "file" or not rest.strip("/"):
+        raise argparse.ArgumentTypeError(f"{raw!r} is not an object-storage URL such as s3://bucket/prefix")
+    return raw.rstrip("/")
+
+
 def add_worker_arguments(p: argparse.ArgumentParser, with_data: bool = True, standalone: bool = False) -> None:
     """Flags of ``traceforge worker`` (``standalone``: also ``--max-jobs``, ``--exit-when-idle``) and of
     ``traceforge serve``, declared once here."""
@@ -77,6 +88,10 @@ def add_worker_arguments(p: argparse.ArgumentParser, with_data: bool = True, sta
         p.add_argument("--db", default=env_value("TRACEFORGE_DB", str),
                        help="job store URL: postgresql://user@host/db[?schema=NAME] [env TRACEFORGE_DB; "
                             "default: SQLite in DATA]")
+        p.add_argument("--store", type=store_url, default=env_value("TRACEFORGE_STORE", str),
+                       help="keep inputs and results in object storage, e.g. s3://bucket/prefix (credentials "
+                            "and endpoint from the environment: AWS_*, AWS_ENDPOINT_URL); DATA then holds the "
+                            "job store and scratch files only [env TRACEFORGE_STORE; default: in DATA]")
     p.add_argument("--config", type=Path, help="base pipeline config for the jobs (JSON or TOML)")
     p.add_argument("--set", dest="config_set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override one field of the base config, e.g. --set instructions.model=qwen2.5-vl "
@@ -102,7 +117,7 @@ def add_worker_arguments(p: argparse.ArgumentParser, with_data: bool = True, sta
 
 def settings_from_args(args: argparse.Namespace) -> WorkerSettings:
     return WorkerSettings(
-        data_dir=args.data, db_url=args.db, config_path=args.config,
+        data_dir=args.data, db_url=args.db, store_url=getattr(args, "store", None), config_path=args.config,
         config_set=tuple(getattr(args, "config_set", None) or ()), lease_s=args.lease_s,
         heartbeat_s=args.heartbeat_s, poll_s=args.poll_s, backoff_s=args.backoff_s,
         cancel_check_s=min(2.0, args.heartbeat_s), cancel_grace_s=args.cancel_grace_s,
@@ -113,7 +128,8 @@ def settings_from_args(args: argparse.Namespace) -> WorkerSettings:
 
 def worker_argv(s: WorkerSettings) -> list[str]:
     """Command-line flags that recreate ``s`` in a child worker process (the database URL travels in
-    ``TRACEFORGE_DB`` instead, so a password in it does not show in ``ps``)."""
+    ``TRACEFORGE_DB`` instead, so a password in it does not show in ``ps``, and the store URL in
+    ``TRACEFORGE_STORE`` with it)."""
     argv = ["--data", str(s.data_dir), "--lease-s", str(s.lease_s), "--heartbeat-s", str(s.heartbeat_s),
             "--poll-s", str(s.poll_s), "--backoff-s", str(s.backoff_s), "--cancel-grace-s", str(s.cancel_grace_s)]
     if s.config_path:

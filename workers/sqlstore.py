@@ -207,7 +207,8 @@ class SqlJobStore(SqlBase, JobStore):
                 chunks=int(summary.get("chunks", 0)), chunks_3d=int(summary.get("chunks_3d", 0)),
                 chunks_2d=int(summary.get("chunks_2d", 0)), triplets=int(summary.get("triplets", 0)),
                 triplets_3d=int(summary.get("triplets_3d", 0)), triplets_2d=int(summary.get("triplets_2d", 0)),
-                lease_token=None, lease_expires=None, result_attempt=c_.attempts))
+                lease_token=None, lease_expires=None,
+                result_attempt=summary.get("result_attempt", c_.attempts)))
             self._event(conn, job_id, row["attempts"], "succeeded", None)
             for name, value in summary.get("counters", {}).items():
                 self._add_counter(conn, name, value)

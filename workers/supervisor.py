@@ -48,6 +48,8 @@ class LocalWorkers:
         env = dict(os.environ)
         if self.settings.db_url:
             env["TRACEFORGE_DB"] = self.settings.db_url
+        if self.settings.store_url:
+            env["TRACEFORGE_STORE"] = self.settings.store_url
         self.procs[i] = subprocess.Popen(argv, env=env)
         self.started_at[i] = time.monotonic()
         log.info("started worker %d (pid %d)", i, self.procs[i].pid)

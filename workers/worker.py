@@ -2,8 +2,9 @@
 
 Outcomes of one attempt:
 
-- success: the attempt folder gets its archive and is published by rename in the same store
-  transaction that checks the lease and marks the job ``succeeded``;
+- success: the attempt folder gets its archive and is published in the same store transaction that
+  checks the lease and marks the job ``succeeded`` (by rename in the data folder; with ``--store``,
+  uploaded first and published by the row naming it, :mod:`traceforge.workers.objstore`);
 - ``InputError`` (or a bad config / unknown backend): ``failed`` at once, no retry;
 - any other exception: re-queued with exponential backoff until ``max_attempts``, then ``failed``;
 - canceled, deleted or lease lost: the attempt folder is discarded, the store is not touched (a
@@ -20,7 +21,6 @@ from __future__ import annotations
 import logging
 import os
 import random
-import shutil
 import signal
 import threading
 from pathlib import Path
@@ -30,8 +30,9 @@ from traceforge.config import to_dict
 from traceforge.job_config import public_config
 
 from .jobs import Job, JobStore, WorkerInfo
+from .layout import AttemptDirError, finish_attempt
+from .storage import open_storage
 from .stores import open_store
-from .layout import JobPaths, finish_attempt, publish
 from .lease import Lease
 from .settings import WorkerSettings
 
@@ -89,6 +90,7 @@ class Worker:
     def __init__(self, settings: WorkerSettings, store: JobStore | None = None):
         self.s = settings
         self.store = store or open_store(settings.data_dir, settings.db_url)
+        self.files = open_storage(settings.data_dir, settings.store_url)  # the data folder, or --store
         self.info = WorkerInfo(settings.worker_id, settings.host, os.getpid())
         self.stop = threading.Event()
         self.jobs_done = 0
@@ -137,44 +139,49 @@ class Worker:
         """Run one claimed job to an outcome; returns it (succeeded, failed, queued, released, lost)."""
         from traceforge.pipeline import Canceled, process_input
 
-        paths = JobPaths(Path(self.s.data_dir), job.id)
-        # Numbered by claim, never reused: a canceled worker may still be writing into an older folder.
-        work = paths.attempt(job.claims or job.attempts)
-        input_path = job.resolve_input(self.s.data_dir)
+        att = self.files.attempt(job)
         token = job.lease_token or ""
         outcome = "lost"
         log.info("job %s attempt %d (run %d): %s", job.id, job.attempts, job.claims, job.input_name)
         with Lease(self.store, job, self.s.lease_s, self.s.heartbeat_s, self.s.cancel_check_s, self.stop,
-                   grace_s=self.s.cancel_grace_s, on_stuck=lambda: self._abandon(job, token, work)) as lease:
+                   grace_s=self.s.cancel_grace_s, on_stuck=lambda: self._abandon(job, token, att)) as lease:
             try:
-                _make_attempt_dir(work)
+                att.prepare()
                 cfg = job_config(self.base_config(), job.options)
-                manifest = process_input(input_path, work, job.video_id, cfg, progress=lease.on_progress,
+                manifest = process_input(att.input_path, att.work, job.video_id, cfg, progress=lease.on_progress,
                                          should_cancel=lease.should_cancel, source_name=job.input_name,
                                          saved_config=public_config(to_dict(cfg)))
                 lease.set_stage("archiving")
-                finish_attempt(work, job.id, job.attempts, job.video_id, manifest)
-                summary = _summary(manifest)
-                ok = self.store.succeed(job.id, token, summary, lambda: publish(work, paths.result, job.video_id))
+                finish_attempt(att.work, job.id, job.attempts, job.video_id, manifest)
+                summary = {**_summary(manifest), **att.stage()}
+                ok = self.store.succeed(job.id, token, summary, att.publish)
                 outcome = "succeeded" if ok else "lost"
             except Canceled:
                 if self.stop.is_set() and not lease.lost.is_set() and self.store.release(job.id, token):
                     outcome = "released"
             except Exception as e:  # noqa: BLE001 - every failure becomes the job's recorded error
-                outcome = self._record_failure(job, token, e, input_path)
+                outcome = self._record_failure(job, token, e, att.input_path)
         if outcome == "lost":
             log.info("job %s attempt %d: not published (%s)", job.id, job.attempts, lease.lost_reason or "lease lost")
-        self._clean_up(job, paths, work, outcome)
+        att.clean_up(outcome, lambda: self._current(job))
+        log.info("job %s attempt %d: %s", job.id, job.attempts, outcome)
         return outcome
 
-    def _abandon(self, job: Job, token: str, work: Path) -> None:
+    def _current(self, job: Job) -> Job | None | bool:
+        """The job's row now: None when it was deleted, False when the store cannot say."""
+        try:
+            return self.store.get_job(job.id)
+        except Exception:  # noqa: BLE001 - cleanup is best effort
+            return False
+
+    def _abandon(self, job: Job, token: str, att: Any) -> None:
         """The pipeline ignores a stop request (a long chunk): give the job back and end the process."""
         if self.stop.is_set():
             try:
                 self.store.release(job.id, token)
             except Exception:  # noqa: BLE001 - the lease then expires instead
                 pass
-        shutil.rmtree(work, ignore_errors=True)
+        att.abandon()
         logging.shutdown()
         os._exit(EXIT_STUCK)
 
@@ -203,57 +210,6 @@ class Worker:
             log.exception("job %s attempt %d: its failure could not be recorded", job.id, job.attempts)
             return "lost"
         return status or "lost"
-
-    def _clean_up(self, job: Job, paths: JobPaths, work: Path, outcome: str) -> None:
-        """Remove this attempt's folder and, once this attempt ended the job, those of older attempts.
-
-        A worker that lost its job (canceled, deleted, re-claimed) touches only its own folder: a newer
-        attempt may be running beside it. Older folders belong to dead attempts (killed workers,
-        canceled ones), never to a newer one, whose number is higher.
-        """
-        shutil.rmtree(work, ignore_errors=True)  # already gone when published
-        if outcome in ("succeeded", "failed"):
-            for old in _attempt_dirs(paths):
-                if old[0] < job.claims:
-                    shutil.rmtree(old[1], ignore_errors=True)
-            try:
-                paths.attempts.rmdir()  # only when empty: a newer attempt's folder stays
-            except OSError:
-                pass
-        elif outcome == "lost":
-            try:
-                deleted = self.store.get_job(job.id) is None
-            except Exception:  # noqa: BLE001 - cleanup is best effort
-                deleted = False
-            if deleted:
-                shutil.rmtree(paths.root, ignore_errors=True)  # deleted while we ran: leave nothing behind
-        log.info("job %s attempt %d: %s", job.id, job.attempts, outcome)
-
-
-class AttemptDirError(OSError):
-    """The attempt folder cannot be made (storage not writable, full): fails the job at once."""
-
-
-def _make_attempt_dir(work: Path) -> None:
-    try:
-        try:
-            work.mkdir(parents=True, exist_ok=False)
-        except FileNotFoundError:  # the empty attempts/ folder was just removed by the previous attempt
-            work.mkdir(parents=True, exist_ok=False)
-    except FileExistsError:
-        # Claim numbers are never reused, so this is a restored or hand-copied data folder: not the
-        # storage's fault, and the next claim gets a fresh number (a transient failure).
-        raise RuntimeError(f"attempt folder {work.name} already exists; the next attempt uses a new one") from None
-    except OSError as e:
-        raise AttemptDirError(f"cannot create the job's work folder on the server ({e.strerror or e}); "
-                              "the server's data folder is not writable or full") from e
-
-
-def _attempt_dirs(paths: JobPaths) -> list[tuple[int, Path]]:
-    try:
-        return [(int(p.name), p) for p in paths.attempts.iterdir() if p.name.isdigit()]
-    except OSError:
-        return []
 
 
 def _summary(manifest: dict[str, Any]) -> dict[str, Any]:
@@ -292,6 +248,7 @@ def run_worker(settings: WorkerSettings) -> int:
         os.nice(settings.nice)
     _preload()
     worker = Worker(settings)
+    worker.files.check()  # a missing bucket or refused credentials: one line, before any job is claimed
 
     def _stop(signum: int, _frame: Any) -> None:
         log.info("worker %s: signal %d, stopping", worker.info.id, signum)
