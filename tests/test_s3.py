@@ -13,7 +13,7 @@ import pytest
 s3fs = pytest.importorskip("s3fs", reason="needs the s3 extra: pip install 'traceforge[s3]'")
 pytest.importorskip("moto.server", reason="needs moto[server] (the test extra)")
 
-from traceforge.synthetic.writers import write_tum, write_video  # noqa: E402
+from traceforge.synthetic.writers import write_images, write_mcap, write_tum, write_video  # noqa: E402
 
 from s3server import SECRET, free_port as _free_port, moto_env  # noqa: E402
 
@@ -38,13 +38,16 @@ def traceforge(env, *args: str) -> subprocess.CompletedProcess:
 
 @pytest.fixture(scope="module")
 def bucket(s3_env, scene, tmp_path_factory):
-    """videos/: two good clips (one with a sidecar), a TUM folder, an empty object and a text file."""
+    """videos/: two good clips (one with a sidecar), a TUM folder, an image folder, an MCAP
+    recording with depth, an empty object and a text file."""
     seq = scene(width=160, height=120, n_frames=12, camera="orbit", object_motion=[(2, 10)], seed=7)
     d = tmp_path_factory.mktemp("in")
     write_video(d / "a.mp4", seq.rgb, seq.fps)
     write_video(d / "sub" / "b.mp4", seq.rgb, seq.fps)
     (d / "sub" / "b.json").write_text('{"instruction": "push the box"}')
     write_tum(d / "rec", seq.rgb, seq.depth, seq.K, seq.fps)
+    write_images(d / "shots", seq.rgb)
+    write_mcap(d / "bag.mcap", seq.rgb, seq.depth, seq.K, seq.fps)
     (d / "empty.mp4").write_bytes(b"")
     (d / "notes.mp4").write_text("this is not a video\n" * 20)
     fs = _fs(s3_env)
@@ -58,14 +61,15 @@ def test_s3_to_s3_batch_isolates_bad_inputs_resumes_and_keeps_no_secret(s3_env, 
     args = ("process", f"s3://{BUCKET}/videos/", "--out", f"s3://{BUCKET}/out/", "--chunking", "fixed")
     r = traceforge(s3_env, *args)
     assert r.returncode == 1, r.stdout + r.stderr  # two bad inputs
-    man = {vid: _manifest(fs, vid) for vid in ("a", "b", "rec", "empty", "notes")}
-    assert all(man[v]["status"] == "done" for v in ("a", "b", "rec")), man
+    man = {vid: _manifest(fs, vid) for vid in ("a", "b", "rec", "shots", "bag", "empty", "notes")}
+    assert all(man[v]["status"] == "done" for v in ("a", "b", "rec", "shots", "bag")), man
+    assert man["bag"]["n_3d"] >= 1  # the recording's depth came along from the bucket
     assert man["a"]["source"] == f"s3://{BUCKET}/videos/a.mp4" and man["rec"]["n_3d"] >= 1
     assert "file is empty" in man["empty"]["reason"] and man["empty"]["reason"].startswith(f"s3://{BUCKET}/videos/")
     assert man["notes"]["status"] == "failed" and "/tmp" not in man["notes"]["reason"]
     meta = _json(fs, f"{BUCKET}/out/b/{man['b']['triplets'][0]['key']}.json")
     assert meta["instructions"][0]["text"] == "push the box"  # the sidecar object came along
-    for vid in ("a", "b", "rec"):  # every file the manifest names is there
+    for vid in ("a", "b", "rec", "shots", "bag"):  # every file the manifest names is there
         names = {p.rsplit("/", 1)[-1] for p in fs.find(f"{BUCKET}/out/{vid}")}
         for t in man[vid]["triplets"]:
             assert {f"{t['key']}.{f}" for f in ("rgb.jpg", "trace.npy", "valid.npy", "json")} <= names
@@ -87,9 +91,9 @@ def test_s3_to_s3_batch_isolates_bad_inputs_resumes_and_keeps_no_secret(s3_env, 
     # Exports and the report read the bucket's done folders.
     tg = traceforge(s3_env, "export", "tracegen", f"s3://{BUCKET}/out/", "-o", str(tmp_path / "tg"), "--include-2d")
     assert tg.returncode == 0, tg.stderr
-    assert json.loads(tg.stdout)["samples"] == sum(_manifest(fs, v)["n_triplets"] for v in ("a", "b", "rec"))
+    assert json.loads(tg.stdout)["samples"] == sum(_manifest(fs, v)["n_triplets"] for v in ("a", "b", "rec", "shots", "bag"))
     rep = traceforge(s3_env, "report", f"s3://{BUCKET}/out/", "-o", str(tmp_path / "r.html"))
-    assert rep.returncode == 0 and json.loads((tmp_path / "r.json").read_text())["videos"]["done"] == 3, rep.stderr
+    assert rep.returncode == 0 and json.loads((tmp_path / "r.json").read_text())["videos"]["done"] == 5, rep.stderr
     assert (tmp_path / "r.html.data" / "rec" / "manifest.json").exists()  # the page's links have their files
     for out in (r, r2, local, tg, rep):
         assert SECRET not in out.stdout + out.stderr
