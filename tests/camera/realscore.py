@@ -12,7 +12,11 @@ Figures, per triplet (reference frame f, frames [f, end)):
   true ones (monocular scale is unknown), median distance over the frames, as % of the true camera
   path over the triplet's frames;
 * depth AbsRel: the triplet's ``depth.png`` scaled by the median ratio to the sensor depth of frame f
-  (undistorted as the colour is), mean |s*d - d_gt| / d_gt over the pixels where both are valid.
+  (undistorted as the colour is), mean |s*d - d_gt| / d_gt over the pixels where both are valid;
+* trace depth: the depth Z of the trace's points in the reference frame (``uvz_ref[0]``, what a 3D
+  triplet's traces start from), scaled the same way against the sensor depth read at their pixels,
+  median and 90th percentile of |s*Z - Z_gt| / Z_gt (the depth map's AbsRel does not see these: a
+  point's depth comes from its own triangulation, not always from the map).
 """
 
 from __future__ import annotations
@@ -73,12 +77,15 @@ class TripletScore:
     rot_deg: float = np.nan
     trans_pct: float = np.nan
     abs_rel: float = np.nan
+    trace_rel: float = np.nan  # median over the reference frame's trace points
+    trace_rel_p90: float = np.nan
 
     def line(self) -> str:
         if self.mode != "3d":
             return f"{self.key}: 2d ({self.reason})"
         return (f"{self.key}: rot {self.rot_deg:.2f} deg, trans {self.trans_pct:.1f} % of path, "
-                f"AbsRel {100 * self.abs_rel:.1f} %")
+                f"AbsRel {100 * self.abs_rel:.1f} %, trace depth {100 * self.trace_rel:.1f} % "
+                f"(p90 {100 * self.trace_rel_p90:.1f} %)")
 
 
 def pose_scores(est: np.ndarray, gt: np.ndarray) -> tuple[float, float]:
@@ -98,6 +105,21 @@ def abs_rel(est: np.ndarray, gt: np.ndarray) -> float:
         return np.nan
     s = np.median(gt[m] / est[m])
     return float(np.mean(np.abs(s * est[m] - gt[m]) / gt[m]))
+
+
+def trace_depth_rel(uvz0: np.ndarray, gt: np.ndarray) -> tuple[float, float]:
+    """(median, 90th percentile) relative depth error of the trace points ``uvz0`` (N, 3: u, v, Z in the
+    reference frame) against the depth map ``gt`` read at their pixels, after one median scale."""
+    uvz0 = uvz0.astype(np.float64)
+    ok = np.all(np.isfinite(uvz0), -1) & (uvz0[:, 2] > 0)
+    zg = np.full(len(uvz0), np.nan)
+    zg[ok] = geo.sample_depth(gt, uvz0[ok, :2], 0.05)
+    m = ok & np.isfinite(zg) & (zg > 0)
+    if m.sum() < 20:
+        return np.nan, np.nan
+    z = uvz0[m, 2]
+    rel = np.abs(np.median(zg[m] / z) * z - zg[m]) / zg[m]
+    return float(np.median(rel)), float(np.percentile(rel, 90))
 
 
 def score_triplets(out_dir: Path, gt_file: Path, depth_src: Path | None = None,
@@ -123,6 +145,9 @@ def score_triplets(out_dir: Path, gt_file: Path, depth_src: Path | None = None,
             if t["ref_frame"] in depth and png.is_file():
                 d = cv2.imread(str(png), cv2.IMREAD_UNCHANGED).astype(np.float64)
                 sc.abs_rel = abs_rel(d, depth[t["ref_frame"]].astype(np.float64))
+            if t["ref_frame"] in depth:
+                sc.trace_rel, sc.trace_rel_p90 = trace_depth_rel(raw["uvz_ref"][0],
+                                                                 depth[t["ref_frame"]].astype(np.float64))
         out.append(sc)
     return out
 
@@ -133,7 +158,9 @@ def table_row(scores: list[TripletScore]) -> dict:
     return {"n": len(scores), "n_3d": len(three), "rot_deg": med([s.rot_deg for s in three]),
             "trans_pct": med([s.trans_pct for s in three]), "abs_rel": med([s.abs_rel for s in three]),
             "worst_rot_deg": max((s.rot_deg for s in three), default=np.nan),
-            "worst_abs_rel": max((s.abs_rel for s in three if np.isfinite(s.abs_rel)), default=np.nan)}
+            "worst_abs_rel": max((s.abs_rel for s in three if np.isfinite(s.abs_rel)), default=np.nan),
+            "trace_rel": med([s.trace_rel for s in three]),
+            "worst_trace_rel": max((s.trace_rel for s in three if np.isfinite(s.trace_rel)), default=np.nan)}
 
 
 if __name__ == "__main__":

@@ -5,9 +5,12 @@ translation scaled per triplet as % of its camera path, depth AbsRel against the
 depth).
 
 Issue 33's must-holds: every triplet that claims 3D is within 1.5 deg and 10 % AbsRel; fr1_rpy never
-makes a wrong 3D claim. 7-Scenes' ground truth is the depth camera's; it is moved into the colour camera
-(``E gt E^-1``) and the colour camera's own K is given (525 px; calibration.txt's 585 px is the depth
-camera's), both from tests/test_real_rgbd.py, whose sidecar also registers the depth for AbsRel.
+makes a wrong 3D claim. The depth a 3D triplet's traces start from (their reference-frame Z, which is
+not the depth map's: most points take their own triangulation) is scored too, and bounded loosely on
+redkitchen (median error of a triplet's points at most 15 %). 7-Scenes' ground truth is the depth
+camera's; it is moved into the colour camera (``E gt E^-1``) and the colour camera's own K is given
+(525 px; calibration.txt's 585 px is the depth camera's), both from tests/test_real_rgbd.py, whose
+sidecar also registers the depth for AbsRel.
 Over frames 96-143 that ground truth disagrees with the recording's own depth and colour (a 1.4 deg
 step at frame 122; docs/rgbd.md): no estimate can be scored to 1.5 deg there, so triplets reaching
 into it get test_real_rgbd's bound for those frames (2.5 deg). (Measured: they are 1.2-2.4 deg off
@@ -69,6 +72,7 @@ def test_redkitchen_rgb_only(shared_data, tmp_path):
         bound = 2.5 if s.frames[1] > GT_DEFECT[0] and s.frames[0] < GT_DEFECT[1] else 1.5
         assert s.rot_deg <= bound, s.line()
         assert s.abs_rel <= 0.10, s.line()  # NaN fails too: every 3D triplet here has a checked map
+        assert s.trace_rel <= 0.15, s.line()  # the traces' own depth (measured 3.3-10.9 %, median 5.5 %)
 
 
 def test_fr1_rpy_rgb_only(shared_data, tmp_path):
