@@ -56,3 +56,29 @@ def test_a_frames_registration_and_depth_map_against_the_points(rgbd_scene):
     assert d <= 0.01 and nd >= 100
     assert depth_vs_points(seq.depth[t] * 1.1, pose, seq.K, pts)[0] > 0.06  # the backend's gate is 6 %
     assert depth_vs_points(np.zeros_like(seq.depth[t]), pose, seq.K, pts)[1] == 0  # nothing to check
+
+
+def test_a_camera_at_rest_is_told_from_one_that_moves_by_the_grid_tracks(scene):
+    """Exact tracks of the first query grid (a box moves in both scenes): a camera at rest keeps
+    its static points within REST_PX, so it is at rest; an orbiting camera's move, and the static
+    scene's points shifted by 2 px at the end (a camera that moved a little), are not."""
+    from types import SimpleNamespace
+
+    from traceforge.camera._checks import REST_FRAC, at_rest
+    from traceforge.types import Tracks
+
+    def tracks(camera):
+        seq = scene(width=320, height=240, n_frames=24, camera=camera, object_motion=[(4, 20)], seed=3)
+        g = seq.ground_truth_tracks(geo.grid_points(320, 240, 20))
+        return Tracks(uv=g["uv"].astype(np.float32), vis=g["vis"], tracker="truth")
+
+    clip = SimpleNamespace(queries=(0,))
+    still = tracks("static")
+    frac = at_rest(clip, still)
+    assert frac is not None and REST_FRAC <= frac <= 1.0
+    assert at_rest(clip, tracks("orbit")) is None
+    nudged = Tracks(uv=still.uv.copy(), vis=still.vis, tracker="truth")
+    nudged.uv[-1] += 2.0
+    assert at_rest(clip, nudged) is None
+    few = Tracks(uv=still.uv, vis=still.vis & (np.arange(still.vis.shape[1]) < 30), tracker="truth")
+    assert at_rest(clip, few) is None  # too few points seen throughout to tell

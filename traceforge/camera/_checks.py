@@ -17,6 +17,9 @@ compare the result with evidence it was not fitted to:
 * **its depth map against the sparse points** (:func:`depth_vs_points`): the plane sweep and the
   triangulated points are two estimates of the same surfaces; they must agree.
 
+Before any of it, :func:`at_rest` tells a camera at rest from the grid tracks alone: such a chunk
+has no parallax, and structure from motion is not run only to find that out.
+
 :func:`check_query_depth` and :func:`check_query_poses` turn the per-query figures into reasons a
 person can read (``c``: the ColmapConfig, ``pc``: the CameraConfig with the gates).
 """
@@ -147,3 +150,28 @@ def check_query_poses(clip, tracks, poses, K, cls: dict, c, q: dict) -> dict:
                            f"{c.max_frame_reproj_px} px)")
     q["query_reproj_px"] = rep
     return why
+
+
+REST_PX = 1.0  # source pixels: a static point of a camera at rest moves less than this, start to end
+REST_FRAC = 0.5  # ... and at least this share of the first grid's points, seen throughout, do so
+REST_POINTS = 50  # ... of at least this many
+
+
+def at_rest(clip, tracks) -> float | None:
+    """The share of the chunk's first query grid's points, seen in every frame from their query frame
+    on, that never move more than :data:`REST_PX` from where they start, when that share shows a
+    camera at rest (at least :data:`REST_FRAC` of :data:`REST_POINTS` or more); else None. A camera at
+    rest has no parallax to recover depth from: structure from motion's feature tracking over the
+    chunk was the camera stage's whole time on the static-camera clips (03_blocks.mp4 1.7 s, 3
+    chunks), only to find no parallax. A camera that moves, even a little, moves its static points
+    by more than a pixel somewhere in the chunk (a translation that gives parallax moves them by
+    many)."""
+    q0 = int(min(clip.queries)) if clip.queries else 0
+    cols = np.flatnonzero(tracks.vis[q0])  # the first grid's points: later grids start later
+    seen = tracks.vis[q0:, cols].all(axis=0)
+    if seen.sum() < REST_POINTS:
+        return None
+    uv = tracks.uv[q0:, cols[seen]]
+    moved = np.linalg.norm(uv - uv[:1], axis=-1).max(axis=0)
+    frac = float((moved < REST_PX).mean())
+    return frac if frac >= REST_FRAC else None

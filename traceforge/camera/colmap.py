@@ -21,7 +21,7 @@ from ..backend_config import ColmapConfig
 from ..config import Config
 from ..registry import CAMERAS
 from ..types import Cameras, Clip, SourceInfo, Tracks
-from ._checks import check_query_depth, check_query_poses, median_depth, rotation_disagreement
+from ._checks import REST_PX, at_rest, check_query_depth, check_query_poses, median_depth, rotation_disagreement
 
 log = logging.getLogger(__name__)
 
@@ -63,6 +63,11 @@ class ColmapBackend:
         from ..tracking.lk import gray_frames
         from ._sfm import SfmFailure, reconstruct
 
+        rest = at_rest(clip, tracks)
+        if rest is not None:
+            raise SfmFailure(f"no parallax: the camera is at rest ({rest:.0%} of the first query grid's points seen "
+                             f"throughout stay within {REST_PX:g} px of where they start)",
+                             {"camera_at_rest_frac": round(rest, 3)})
         c = self.cfg
         pc = self.full_cfg.camera
         W, H = clip.size
