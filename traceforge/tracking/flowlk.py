@@ -1,7 +1,11 @@
 """The CPU default tracker: dense flow carries every point, reference alignment pins it down.
 
-Per frame t and point (all steps batched over the points; the README's tracker section has figures):
+Per frame t and point (all steps batched over the points and over the query grids, :mod:`._tiles`;
+the README's tracker section has figures):
 
+0. **Hold.** A point whose evidence did not change since it was last measured (flow below
+   ``still_flow_px``, its blurred patch as it was: a camera at rest) keeps its state (:mod:`._still`)
+   and skips the steps below.
 1. **Carry.** A point seen in frame t-1 moves by the DIS dense flow t-1 -> t at its position, and its
    affine map ``A`` (reference offsets -> current offsets) by the flow's local Jacobian. Dense flow
    propagates motion into texture-poor regions from their surroundings, so a point on a plain wall
