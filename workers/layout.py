@@ -217,3 +217,15 @@ def numbered_dirs(folder: Path) -> list[tuple[int, Path]]:
         return [(int(p.name), p) for p in folder.iterdir() if p.name.isdigit()]
     except OSError:
         return []
+
+
+def remove_older(folder: Path, below: int) -> None:
+    """Remove ``folder``'s numbered subfolders below ``below`` (dead attempts: killed or canceled
+    workers, never a newer attempt, whose number is higher), then ``folder`` itself when empty."""
+    for n, old in numbered_dirs(folder):
+        if n < below:
+            shutil.rmtree(old, ignore_errors=True)
+    try:
+        folder.rmdir()  # only when empty: a newer attempt's folder stays
+    except OSError:
+        pass

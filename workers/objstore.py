@@ -32,7 +32,7 @@ from traceforge.fs import MANIFEST, StorageError, check_bucket, explain, fetch, 
     retrying
 
 from .jobs import SUCCEEDED, Job
-from .layout import RESULT_INFO, JobPaths, make_attempt_dir, numbered_dirs, verify_attempt
+from .layout import RESULT_INFO, JobPaths, make_attempt_dir, remove_older, verify_attempt
 
 log = logging.getLogger(__name__)
 API_RETRY_S = 10.0  # a request waits this long at most for an unreachable store (its thread is held meanwhile)
@@ -260,13 +260,7 @@ class ObjectAttempt:
         shutil.rmtree(self.scratch, ignore_errors=True)
         if outcome in ("succeeded", "failed"):
             self._rm_attempts(self.n if outcome == "succeeded" else self.n + 1)
-            for n, old in numbered_dirs(self.scratch_root):
-                if n < self.n:
-                    shutil.rmtree(old, ignore_errors=True)
-            try:
-                self.scratch_root.rmdir()
-            except OSError:
-                pass
+            remove_older(self.scratch_root, self.n)
             return
         now = current() if outcome == "lost" else False
         if now is None:  # deleted while we ran: leave nothing behind

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any, Callable, ContextManager, Iterator, Protocol
 
 from .jobs import Job
-from .layout import ARCHIVE, AttemptDirError, JobPaths, make_attempt_dir, numbered_dirs, publish
+from .layout import ARCHIVE, AttemptDirError, JobPaths, make_attempt_dir, publish, remove_older
 
 
 class Result(Protocol):
@@ -186,16 +186,10 @@ class LocalAttempt:
         """
         shutil.rmtree(self.work, ignore_errors=True)  # already gone when published
         if outcome in ("succeeded", "failed"):
-            for n, old in numbered_dirs(self.paths.attempts):
-                if n < self.job.claims:
-                    shutil.rmtree(old, ignore_errors=True)
-            try:
-                self.paths.attempts.rmdir()  # only when empty: a newer attempt's folder stays
-            except OSError:
-                pass
+            remove_older(self.paths.attempts, self.job.claims)
         elif outcome == "lost" and current() is None:
             shutil.rmtree(self.paths.root, ignore_errors=True)  # deleted while we ran: leave nothing behind
 
 
 __all__ = ["ARCHIVE", "Attempt", "AttemptDirError", "JobFiles", "LocalAttempt", "LocalResult", "LocalStorage",
-           "Result", "make_attempt_dir", "numbered_dirs", "open_storage"]
+           "Result", "make_attempt_dir", "open_storage"]

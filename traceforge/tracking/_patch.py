@@ -325,8 +325,8 @@ def side_score(refs: Mapping[int, np.ndarray], gid: np.ndarray, q: np.ndarray, A
     if not len(q):
         return np.zeros(0, np.float32)
     lay = Layout.of(gid, len(q), cols=1)  # one tile a row
-    a = _tiles.mosaic(refs, lay, q, half, inverse(A))[:, :, 0][lay.slot]  # (N, S, S)
-    b = _tiles.mosaic(cur, lay, pos, half)[:, :, 0][lay.slot]
+    a = _tiles.per_point(_tiles.mosaic(refs, lay, q, half, inverse(A)), lay)  # (N, S, S)
+    b = _tiles.per_point(_tiles.mosaic(cur, lay, pos, half), lay)
     c = a.shape[1] // 2
     best = np.full(len(a), -1.0, np.float32)
     for rows, cols in ((slice(0, c + 1), slice(None)), (slice(c, None), slice(None)),

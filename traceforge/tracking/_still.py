@@ -33,8 +33,7 @@ class Still:
 
     def _patches(self, img: np.ndarray, pos: np.ndarray) -> np.ndarray:
         lay = Layout.of(None, len(pos))
-        t = _tiles.mosaic(img, lay, pos, self.half)  # (rows, S, cols, S)
-        return t.transpose(0, 2, 1, 3).reshape(-1, t.shape[1], t.shape[3])[lay.slot]
+        return _tiles.per_point(_tiles.mosaic(img, lay, pos, self.half), lay)
 
     def keep(self, blurred: np.ndarray, idx: np.ndarray, pos: np.ndarray) -> None:
         """Points ``idx`` were measured at ``pos`` (n, 2; NaN: no place) in the frame ``blurred``."""

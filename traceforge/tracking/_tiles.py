@@ -110,3 +110,9 @@ def mosaic(imgs: np.ndarray | list[np.ndarray], layout: Layout, centres: np.ndar
     mx, my = maps(layout, centres, r, A)
     s = 2 * r + 1
     return remap(imgs, layout, mx, my).reshape(-1, s, layout.cols, s).astype(np.float32)
+
+
+def per_point(stack: np.ndarray, layout: Layout) -> np.ndarray:
+    """A (rows, S, cols, S) mosaic stack's tiles as (N, S, S), in point order (copied)."""
+    rows, s, cols, _ = stack.shape
+    return stack.transpose(0, 2, 1, 3).reshape(rows * cols, s, s)[layout.slot]

@@ -174,12 +174,12 @@ class FlowLKTracker:
         # goes: it is held only on the static layer of a grid whose static map is exact (a camera
         # at rest). Holding every hidden point cost the synthetic hard scene's re-finds
         # 0.90 -> 0.898 (a box carried behind a still occluder stopped with it).
-        labels = layer_labels(st, qt)
-        exact = _looks.exact_grids(st, t - 1, qt, q, labels, st.pinned(t - 1, c.pinned_conf))
-        still_layer = np.isin(qt[cand], list(exact)) & (labels[cand] == 0) & ~st.moving[cand]
-        cand = cand[st.pinned(t - 1, c.pinned_conf)[cand] | still_layer]
-        if not len(cand):
-            return cand
+        pinned = st.pinned(t - 1, c.pinned_conf)
+        if not pinned[cand].all():
+            labels = layer_labels(st, qt)
+            exact = _looks.exact_grids(st, t - 1, qt, q, labels, pinned)
+            still_layer = np.isin(qt[cand], list(exact)) & (labels[cand] == 0) & ~st.moving[cand]
+            cand = cand[pinned[cand] | still_layer]
         p = st.P[t - 1, cand]
         k = cand[still.held(fs.blurred(t), cand, p, fs.sample_flow(t - 1, t, p))]
         st.P[t, k], st.vis[t, k], st.conf[t, k] = st.P[t - 1, k], st.vis[t - 1, k], st.conf[t - 1, k]
