@@ -171,11 +171,20 @@ class TrackConfig:
     """A reference re-alignment that moves a point further than this is rejected, pixels."""
     max_patch_error: float = 20.0
     """Mean absolute patch difference (0-255) against the reference above which a point is occluded."""
+    step_px: float = 0.0
+    """Skip a frame while the image's motion from the last tracked frame through the next one stays
+    within this many working pixels (the 99th percentile of a coarse flow's length); the frames
+    between take the straight line between their tracked neighbours
+    (:mod:`traceforge.tracking.schedule`); 0: every frame. Off by default: at 12 the default pipeline
+    is 1.3x faster on 03_blocks.mp4 and 1.7x on pstudio.mp4 and fr1_rpy's figures hold, but the
+    synthetic hard scene's re-found share falls from 0.90 to 0.72 and a plain box face slid before a
+    camera at rest ends 55 px off (3.8 px); below 3 it keeps every figure and saves nothing."""
+    max_step: int = 5
+    """... and the step from one tracked frame to the next within this many frames."""
     max_fps: float = 0.0
-    """Track a chunk at most this many frames a second (every k-th frame plus the query frames; the
-    frames between take the straight line between their tracked neighbours,
-    :mod:`traceforge.tracking.schedule`); 0 tracks every frame. Off by default: at 15 fps fr1_rpy's
-    fast turns lose delta_avg 0.718 -> 0.676, at 10 fps 0.559."""
+    """Instead of ``step_px``: track a chunk at most this many frames a second, whatever moves (every
+    k-th frame plus the query frames); 0: off. Off by default: at 15 fps fr1_rpy's fast turns lose
+    delta_avg 0.718 -> 0.676, at 10 fps 0.559."""
     # The "flowlk" tracker (the CPU default; see traceforge.tracking.flowlk).
     work_size: int = 640
     """flowlk: long side, pixels, of the working resolution (larger inputs are tracked shrunk; positions

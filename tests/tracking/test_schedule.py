@@ -10,7 +10,7 @@ import pytest
 from traceforge import geometry as geo
 from traceforge.config import Config
 from traceforge.registry import TRACKERS
-from traceforge.tracking.schedule import track_chunk, traced_part, tracked_frames, windows
+from traceforge.tracking.schedule import adaptive_frames, motion_px, track_chunk, traced_part, tracked_frames, windows
 from traceforge.types import Chunk, Clip
 
 W, H = 320, 240
@@ -93,6 +93,42 @@ def test_tracking_rate_fills_the_frames_between(scene):
     e_fill, e_track = np.median(err[filled][both[filled]]), np.median(err[frames][both[frames]])
     assert e_fill <= 0.5 and e_fill <= e_track + 0.25, (e_fill, e_track)
     assert (tr.vis == gt["vis"]).mean() >= 0.9
+    assert np.array_equal(tr.uv[0], g.astype(np.float32)) and tr.vis[0].all()
+
+
+def test_adaptive_rate_skips_where_the_image_barely_moves(scene):
+    """``track.step_px``: the synthetic orbit's slow start and end are tracked every few frames, its
+    fast middle (the pole, 15-18 px a frame) at every frame; the query frames always. Against the
+    exact tracks the filled frames stay within a fraction of a pixel of the tracked ones (measured
+    median 0.085 px against 0.073; at every frame 0.05 and 0.07), and visibility agrees at 0.960
+    (0.958 at every frame). 31 of the 48 frames are tracked."""
+    T = 48
+    seq = scene(width=W, height=H, n_frames=T, camera="orbit", object_motion=[(4, 40)], turn_deg=30.0,
+                plain=True, occluder=(8, 40), seed=7)
+    m = motion_px(seq.rgb, 640)
+    assert m[0] == 0 and m[14:32].min() > 12 and m[1:10].max() < 4  # the pole crosses in the middle
+    frames = adaptive_frames(m, np.array([0, 20]), 12.0, 5)
+    steps = np.diff(frames)
+    assert frames[0] == 0 and frames[-1] == T - 1 and 20 in frames and steps.max() <= 5
+    assert np.all(steps[(frames[1:] > 14) & (frames[1:] <= 32)] == 1)  # every frame of the fast part
+    assert len(frames) <= 0.8 * T
+    assert len(adaptive_frames(np.zeros(T), np.array([0]), 12.0, 5)) == len(range(0, T, 5)) + 1
+    assert len(adaptive_frames(np.full(T, 13.0), np.array([0]), 12.0, 5)) == T
+    g = geo.grid_points(W, H, 20)
+    clip = Clip(chunk=Chunk(0, 0, T), frames=seq.rgb, depth=None, indices=np.arange(T), fps=seq.fps)
+    cfg = Config()
+    cfg.track.step_px = 12.0
+    t = Counting("flowlk", cfg)
+    tr = track_chunk(t, clip, g, [0], cfg)
+    seen = adaptive_frames(m, np.array([0]), 12.0, 5)
+    assert t.point_frames == 400 * len(seen) and len(seen) < T
+    gt = seq.ground_truth_tracks(g)
+    err = np.linalg.norm(np.nan_to_num(tr.uv, nan=1e6) - gt["uv"], axis=-1)
+    both = tr.vis & gt["vis"]
+    filled = np.setdiff1d(np.arange(T), seen)
+    e_fill, e_track = np.median(err[filled][both[filled]]), np.median(err[seen][both[seen]])
+    assert e_fill <= 0.5 and e_fill <= e_track + 0.25, (e_fill, e_track)
+    assert (tr.vis == gt["vis"]).mean() >= 0.93
     assert np.array_equal(tr.uv[0], g.astype(np.float32)) and tr.vis[0].all()
 
 

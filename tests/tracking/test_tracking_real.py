@@ -17,10 +17,19 @@ from traceforge import geometry as geo
 from traceforge.config import Config
 from traceforge.io import open_source
 from traceforge.registry import TRACKERS
+from traceforge.tracking.schedule import track_scheduled
 from traceforge.types import Chunk, Clip
 
 from tapvid import tapvid_metrics
 from tum_tracks import TumGroundTruth
+
+
+def tracked(name: str, clip: Clip, q: np.ndarray):
+    """Tracker ``name`` with the default config, on the frames the pipeline tracks
+    (:func:`traceforge.tracking.schedule.frames_to_track`: every frame, by default)."""
+    cfg = Config()
+    return track_scheduled(TRACKERS.create(name, cfg), clip, q, cfg.track)
+
 
 pytestmark = pytest.mark.real
 log = logging.getLogger(__name__)
@@ -67,7 +76,7 @@ def score_fr1_rpy(folder, name: str, step: int = WINDOW) -> list[dict]:
     q = geo.grid_points(frames.shape[2], frames.shape[1], 20)
     rows = []
     for a, b, clip in chunks(frames, step):
-        tr = TRACKERS.create(name, Config()).track(clip, q)
+        tr = tracked(name, clip, q)
         g = gt.tracks(a, b, q)
         m = tapvid_metrics(tr.uv, tr.vis, g["uv"], g["vis"], frames.shape[2], g["known"])
         gv = g["vis"] & g["known"]
@@ -152,7 +161,7 @@ def test_a_grid_lost_to_a_cut_comes_back_with_its_scene(shared_data):
     fr = np.concatenate([scene, other, scene])
     T, H, W = fr.shape[:3]
     q = geo.grid_points(W, H, 20)
-    tr = TRACKERS.create("flowlk", Config()).track(
+    tr = tracked("flowlk", 
         Clip(chunk=Chunk(0, 0, T), frames=fr, depth=None, indices=np.arange(T), fps=30.0), q)
     pinned = (tr.vis & (tr.conf >= 0.5)).sum(1)
     assert pinned[16:28].max() <= 2, pinned[16:28]
@@ -181,7 +190,7 @@ def test_static_camera_background_stays_put(shared_data, name):
     around = dist <= 2.5 * np.sort(dist, 1)[:, 1].max() + 1e-6
     vis_unc, near_unc, near_away = [], [], []
     for a, b, clip in chunks(frames):
-        tr = TRACKERS.create("flowlk", Config()).track(clip, q)
+        tr = tracked("flowlk", clip, q)
         g = np.stack([cv2.cvtColor(f, cv2.COLOR_RGB2GRAY).astype(np.float32) for f in clip.frames])
         patches = np.stack([g[:, v - r: v + r + 1, u - r: u + r + 1] for u, v in zip(ui, vi)], 1)
         uncovered = np.abs(patches - patches[:1]).mean((2, 3)) < 6.0

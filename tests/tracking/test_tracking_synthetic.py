@@ -10,10 +10,19 @@ import pytest
 from traceforge import geometry as geo
 from traceforge.config import Config
 from traceforge.registry import TRACKERS
+from traceforge.tracking.schedule import track_scheduled
 from traceforge.tracking._frames import FrameStore, work_scale
 from traceforge.types import Chunk, Clip
 
 W, H, T = 320, 240, 48
+
+
+def tracked(name: str, clip: Clip, q: np.ndarray):
+    """Tracker ``name`` with the default config, on the frames the pipeline tracks
+    (:func:`traceforge.tracking.schedule.frames_to_track`: every frame, by default)."""
+    cfg = Config()
+    return track_scheduled(TRACKERS.create(name, cfg), clip, q, cfg.track)
+
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +49,7 @@ def reappeared(tr, gt, max_frames: int = 3, tol_px: float = 2.0) -> tuple[int, i
 
 def test_flowlk_on_the_hard_scene(hard):
     seq, q, clip, gt = hard
-    tr = TRACKERS.create("flowlk", Config()).track(clip, q)
+    tr = tracked("flowlk", clip, q)
     assert tr.tracker == "flowlk" and tr.uv.shape == (T, 400, 2) and np.array_equal(tr.uv[0], q)
     err = np.linalg.norm(np.nan_to_num(tr.uv, nan=1e6) - gt["uv"], axis=-1)
     both = tr.vis & gt["vis"]
@@ -81,7 +90,7 @@ def test_flowlk_on_the_hard_scene(hard):
     # the pole covers the static box (the frame's epipole term is carried on: 2-5 px off); 13 on the
     # moving box's layer; 4 on box 2; 2 dragged off.
     assert n > 100 and found / n >= 0.90
-    lk = TRACKERS.create("lk", Config()).track(clip, q)
+    lk = tracked("lk", clip, q)
     assert tr.vis[gt["vis"]].mean() >= lk.vis[gt["vis"]].mean() + 0.4  # 0.96 against 0.41
     assert reappeared(lk, gt)[0] < found
 
@@ -103,7 +112,7 @@ def test_moving_box_keeps_its_own_motion_behind_the_pole(hard):
     0.79 visible, 0.57 px pinned in grid order, 4.8-8.1 px over 11 random query orders. With one
     homography for the whole grid: 33.8 px, 0.38 visible."""
     seq, q, clip, gt = hard
-    tr = TRACKERS.create("flowlk", Config()).track(clip, q)
+    tr = tracked("flowlk", clip, q)
     box = gt["moving"]
     err = np.linalg.norm(np.nan_to_num(tr.uv, nan=1e6) - gt["uv"], axis=-1)
     pinned = tr.vis & gt["vis"] & (tr.conf >= 0.5) & box[None]
@@ -129,7 +138,7 @@ def test_a_plain_box_face_moves_with_its_box_before_a_static_camera(scene):
         q = geo.grid_points(W, H, 20)
         clip = Clip(chunk=Chunk(0, 0, T), frames=seq.rgb, depth=None, indices=np.arange(T), fps=seq.fps)
         gt = seq.ground_truth_tracks(q)
-        tr = TRACKERS.create("flowlk", Config()).track(clip, q)
+        tr = tracked("flowlk", clip, q)
         err = np.linalg.norm(np.nan_to_num(tr.uv, nan=1e6) - gt["uv"], axis=-1)
         end = gt["vis"][-1] & gt["moving"]
         assert end.sum() >= 15 and np.median(err[-1, end]) <= 5.0, occ
