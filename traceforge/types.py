@@ -81,7 +81,7 @@ class Clip:
     """The decoded frames of one chunk, stacked."""
 
     chunk: Chunk
-    frames: np.ndarray  # (T, H, W, 3) uint8 RGB
+    frames: np.ndarray  # (T, H, W, 3) uint8 RGB (or frames picked from one without a copy: tracking.schedule.Picked)
     depth: np.ndarray | None  # (T, H, W) float32 metres, 0 = unknown; None without a depth stream
     indices: np.ndarray  # (T,) int source frame indices
     fps: float
