@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib
 import pkgutil
+import threading
 from dataclasses import dataclass
 from typing import Any, Callable, Generic, TypeVar
 
@@ -48,6 +49,10 @@ class Registry(Generic[T]):
         self._package = package
         self._entries: dict[str, Entry] = {}
         self._loaded = False
+        self._loading = False
+        # Two threads' first calls (a process tracking chunks in threads, a service's workers) must
+        # not see a half-loaded registry: before, the second found none ("known: ").
+        self._lock = threading.RLock()
 
     def register(
         self, name: str, *, requires: tuple[str, ...] = (), auto_priority: int | None = None,
@@ -66,11 +71,18 @@ class Registry(Generic[T]):
     def _load(self) -> None:
         if self._loaded:
             return
-        self._loaded = True
-        pkg = importlib.import_module(self._package)
-        for mod in pkgutil.iter_modules(pkg.__path__):
-            if not mod.name.startswith("_") and mod.name != "base":
-                importlib.import_module(f"{self._package}.{mod.name}")
+        with self._lock:
+            if self._loaded or self._loading:  # loading: a backend module asked while being imported
+                return
+            self._loading = True
+            try:
+                pkg = importlib.import_module(self._package)
+                for mod in pkgutil.iter_modules(pkg.__path__):
+                    if not mod.name.startswith("_") and mod.name != "base":
+                        importlib.import_module(f"{self._package}.{mod.name}")
+                self._loaded = True
+            finally:
+                self._loading = False
 
     def entries(self) -> list[Entry]:
         self._load()
