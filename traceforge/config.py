@@ -178,7 +178,7 @@ class TrackConfig:
     (:mod:`traceforge.tracking.schedule`); 0: every frame. Off by default: at 12 the default pipeline
     is 1.3x faster on 03_blocks.mp4 and 1.7x on pstudio.mp4 and fr1_rpy's figures hold, but the
     synthetic hard scene's re-found share falls from 0.90 to 0.72 and a plain box face slid before a
-    camera at rest ends 55 px off (3.8 px); below 3 it keeps every figure and saves nothing."""
+    camera at rest ends 55 px off (4.4 px); below 3 it keeps every figure and saves nothing."""
     max_step: int = 5
     """... and the step from one tracked frame to the next within this many frames."""
     max_fps: float = 0.0

@@ -25,9 +25,12 @@ default pipeline on 03_blocks.mp4 29.3 -> 22.3 s, pstudio.mp4 7.7 -> 4.5 s, redk
 0.919 / 0.836 / 0.686 -> 0.923 / 0.837 / 0.689, the static-camera background test as before. But
 the synthetic scenes, whose object starts slowly, lose: the hard scene's re-found share 0.90 ->
 0.72 and its turning box 0.99 -> 1.83 px at the end, a plain box face slid before a camera at rest
-3.8 -> 55 px (``tests/tracking/test_tracking_synthetic.py``). The tracker's layers and re-finding
-count frames, and a step of several frames early in an object's motion changes what they decide.
-At 2-3 px every figure holds and nothing is saved.
+4.4 -> 55 px (``tests/tracking/test_tracking_synthetic.py``). The tracker's layers and re-finding
+continue their models frame by frame: a plain wall's plane takes three Gauss-Newton steps a frame
+from its grid's reference frame on, so skipping frame 5 alone of the hard scene moves the wall's
+carried points (1.6-3.4 px off either way in frames 11-20) across the re-found test's 2 px, and 40
+of its re-finds (all on the static scene) are lost: 0.90 -> 0.80. At 2-3 px every figure holds and
+nothing is saved.
 
 ``track.max_fps`` instead tracks every k-th frame whatever moves (k the smallest step that brings
 the clip's rate to at most ``max_fps``), plus every query frame. It is off by default: under fast
