@@ -29,6 +29,20 @@ class Counting:
         return self.inner.track(clip, queries)
 
 
+def assert_filled_near_tracked(tr, gt: dict, seen: np.ndarray, grid: np.ndarray, agree: float) -> None:
+    """Against the exact tracks ``gt``: the frames filled in between (not in ``seen``) within a
+    fraction of a pixel of the tracked ones' error, visibility agreeing at ``agree``, and the query
+    row exactly the grid."""
+    T = len(tr.uv)
+    err = np.linalg.norm(np.nan_to_num(tr.uv, nan=1e6) - gt["uv"], axis=-1)
+    both = tr.vis & gt["vis"]
+    filled = np.setdiff1d(np.arange(T), seen)
+    e_fill, e_track = np.median(err[filled][both[filled]]), np.median(err[seen][both[seen]])
+    assert e_fill <= 0.5 and e_fill <= e_track + 0.25, (e_fill, e_track)
+    assert (tr.vis == gt["vis"]).mean() >= agree
+    assert np.array_equal(tr.uv[0], grid.astype(np.float32)) and tr.vis[0].all()
+
+
 def test_windows_cover_each_query_once_to_its_horizon():
     for T, stride, h in ((300, 5, 128), (48, 5, 128), (1000, 5, 64), (97, 1, 10)):
         qf = list(range(0, T - 8, stride))
@@ -72,7 +86,8 @@ def test_a_long_chunk_costs_in_proportion_to_its_length(scene):
 def test_tracking_rate_fills_the_frames_between(scene):
     """A 30 fps chunk tracked at 15 fps: every second frame and the query frames are tracked, the
     rest are the straight line between them; against the exact tracks the filled frames stay
-    within a fraction of a pixel of the tracked ones' error (measured median 0.09 px against 0.06)."""
+    within a fraction of a pixel of the tracked ones' error (measured median 0.042 px against 0.044;
+    visibility agrees at 0.955, a filled frame taking the nearer tracked one's)."""
     T = 48
     seq = scene(width=W, height=H, n_frames=T, camera="orbit", object_motion=[(6, 20), (28, 42)], seed=3)
     assert seq.fps == 30
@@ -85,15 +100,9 @@ def test_tracking_rate_fills_the_frames_between(scene):
     cfg.track.max_fps = 15.0
     t = Counting("flowlk", cfg)
     tr = track_chunk(t, clip, g, [0], cfg)
-    assert t.point_frames == 400 * len(tracked_frames(T, 30.0, 15.0, np.array([0])))
-    gt = seq.ground_truth_tracks(g)
-    err = np.linalg.norm(np.nan_to_num(tr.uv, nan=1e6) - gt["uv"], axis=-1)
-    both = tr.vis & gt["vis"]
-    filled = np.setdiff1d(np.arange(T), frames)
-    e_fill, e_track = np.median(err[filled][both[filled]]), np.median(err[frames][both[frames]])
-    assert e_fill <= 0.5 and e_fill <= e_track + 0.25, (e_fill, e_track)
-    assert (tr.vis == gt["vis"]).mean() >= 0.9
-    assert np.array_equal(tr.uv[0], g.astype(np.float32)) and tr.vis[0].all()
+    seen = tracked_frames(T, 30.0, 15.0, np.array([0]))
+    assert t.point_frames == 400 * len(seen)
+    assert_filled_near_tracked(tr, seq.ground_truth_tracks(g), seen, g, agree=0.9)
 
 
 def test_adaptive_rate_skips_where_the_image_barely_moves(scene):
@@ -122,14 +131,7 @@ def test_adaptive_rate_skips_where_the_image_barely_moves(scene):
     tr = track_chunk(t, clip, g, [0], cfg)
     seen = adaptive_frames(m, np.array([0]), 12.0, 5)
     assert t.point_frames == 400 * len(seen) and len(seen) < T
-    gt = seq.ground_truth_tracks(g)
-    err = np.linalg.norm(np.nan_to_num(tr.uv, nan=1e6) - gt["uv"], axis=-1)
-    both = tr.vis & gt["vis"]
-    filled = np.setdiff1d(np.arange(T), seen)
-    e_fill, e_track = np.median(err[filled][both[filled]]), np.median(err[seen][both[seen]])
-    assert e_fill <= 0.5 and e_fill <= e_track + 0.25, (e_fill, e_track)
-    assert (tr.vis == gt["vis"]).mean() >= 0.93
-    assert np.array_equal(tr.uv[0], g.astype(np.float32)) and tr.vis[0].all()
+    assert_filled_near_tracked(tr, seq.ground_truth_tracks(g), seen, g, agree=0.93)
 
 
 def test_cameras_see_the_frames_a_trace_reaches(scene):
