@@ -109,3 +109,42 @@ def test_parallel_jobs_and_backends_listing(small, tmp_path):
     assert all(manifest(out, f"v{i}")["status"] == "done" for i in range(3))
     b = traceforge("backends")
     assert b.returncode == 0 and "sensor" in b.stdout and "lk" in b.stdout
+
+
+def test_default_jobs_fill_the_cpus_within_memory(small, tmp_path, monkeypatch):
+    """``--jobs`` 0 (the default): one process a usable CPU, at most one an input and one per 2 GiB
+    of available memory; one when a learned backend's weights are set. The outputs are those of
+    one process (bar the manifests' timings)."""
+    from traceforge import batch
+    from traceforge.config import Config
+    from traceforge.memory import available_bytes, usable_cpus
+
+    cpus = usable_cpus()
+    assert 1 <= cpus <= (os.cpu_count() or 1)
+    free = available_bytes()
+    assert free is None or free > 0
+    n, why = batch.auto_jobs(8, Config())
+    assert n == min(cpus, 8, max(1, (free or 1 << 60) // batch.JOB_BYTES)) and "CPU" in why
+    assert batch.auto_jobs(1, Config())[0] == 1
+    cfg = Config()
+    cfg.learned.cotracker_weights = str(tmp_path / "weights.pth")
+    assert batch.auto_jobs(8, cfg) == (1, "learned backend weights are set: one process holds the model")
+    # A machine with 3 GiB free (a stand-in for the probe: this one has more): one job.
+    monkeypatch.setattr(batch, "available_bytes", lambda: 3 << 30)
+    n, why = batch.auto_jobs(8, Config())
+    assert n == 1 and "3.0 GiB available" in why
+
+    d = video_dir(tmp_path / "in", small, 2)
+    outs = {}
+    for jobs in ("1", None):
+        out = tmp_path / f"out{jobs}"
+        r = traceforge("process", str(d), "--out", str(out), *(("--jobs", jobs) if jobs else ()))
+        assert r.returncode == 0, r.stdout + r.stderr
+        outs[jobs] = out
+    for i in range(2):
+        a, b = outs["1"] / f"v{i}", outs[None] / f"v{i}"
+        files = sorted(p.name for p in a.iterdir() if p.name != "manifest.json")
+        assert files == sorted(p.name for p in b.iterdir() if p.name != "manifest.json") and files
+        assert all((a / f).read_bytes() == (b / f).read_bytes() for f in files if (a / f).is_file())
+    bad = traceforge("process", str(d), "--out", str(tmp_path / "x"), "--jobs", "-1")
+    assert bad.returncode != 0 and "--jobs must be 0" in bad.stderr

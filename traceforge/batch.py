@@ -17,6 +17,7 @@ from .errors import is_setup_error
 from .fs import is_url
 from .io import discover
 from .io.errors import InputError
+from .memory import available_bytes, usable_cpus
 from .pipeline import process_input
 from .schema import read_manifest
 from .shard import Shard
@@ -24,6 +25,7 @@ from .result import InputResult, publish_failed
 from .store import assign_ids, clean_partials
 
 log = logging.getLogger(__name__)
+JOB_BYTES = 2 << 30  # memory allowed a local job: a 720p input peaks at about 1 GB (bench/bench_pipeline.py)
 
 
 def describe_error(e: BaseException) -> str:
@@ -108,13 +110,34 @@ def plan(paths: list[Path], out: Path, overwrite: bool, shard: Shard | None = No
     return todo, skipped
 
 
+def auto_jobs(n_inputs: int, cfg: Config) -> tuple[int, str]:
+    """Processes for ``jobs=0`` and why: one a usable CPU (:func:`~traceforge.memory.usable_cpus`),
+    at most one per :data:`JOB_BYTES` of available memory and one an input; one where a learned
+    backend's weights are set (each process would load its model onto the same device). On two
+    cores a tracker process keeps about 1.5 of them busy, and two processes did 2x 03_blocks.mp4
+    plus 2x pstudio.mp4 in 41.7 s against 69.6 s for one (``bench/bench_jobs.py``)."""
+    from .backend_config import LearnedConfig
+
+    learned = LearnedConfig.from_env(base=cfg.learned)
+    if learned.vggt_weights or learned.cotracker_weights:
+        return 1, "learned backend weights are set: one process holds the model"
+    cpus, free = usable_cpus(), available_bytes()
+    n = min(cpus, max(1, n_inputs))
+    why = f"{cpus} usable CPU{'s' if cpus != 1 else ''}"
+    if free is not None and free // JOB_BYTES < n:
+        n = max(1, int(free // JOB_BYTES))
+        why += f", {free / 2**30:.1f} GiB available ({JOB_BYTES >> 30} GiB a job)"
+    return n, why
+
+
 def run_batch(paths: list[Path], out: Path, cfg: Config, jobs: int = 1, overwrite: bool = False,
               on_event: Callable[[dict], None] | None = None, shard: Shard | None = None,
               engine: str = "local", address: str | None = None, num_gpus: float = 0.0) -> list[InputResult]:
     """Process every input under ``paths`` (of ``shard`` only, when given) into ``out``; returns one
     result per input, in order. ``engine="ray"``: one Ray task per input (:mod:`traceforge.ray_engine`)
     on the cluster at ``address`` (None: a local one), instead of ``jobs`` processes; ``num_gpus`` > 0:
-    on a pool of Ray actors holding that many GPUs each, so models load once per actor."""
+    on a pool of Ray actors holding that many GPUs each, so models load once per actor. ``jobs`` 0:
+    as many as :func:`auto_jobs` finds room for."""
     preflight(cfg)
     if is_url(out) or any(is_url(p) for p in paths):  # object storage on either side (traceforge.remote)
         todo, skipped, one = _plan_urls(paths, str(out), overwrite, shard, cfg)
@@ -130,6 +153,9 @@ def run_batch(paths: list[Path], out: Path, cfg: Config, jobs: int = 1, overwrit
     if on_event:
         on_event({"event": "plan", "todo": len(todo), "skipped": len(skipped)})
     results: list[InputResult] = list(skipped)
+    if jobs <= 0 and engine != "ray":
+        jobs, why = auto_jobs(len(todo), cfg)
+        log.info("%d job%s (%s)", jobs, "s" if jobs != 1 else "", why)
     if engine == "ray":
         from .ray_engine import run_ray
 

@@ -50,6 +50,8 @@ def cmd_process(args: argparse.Namespace) -> int:
         cfg.depth_topic = args.depth_topic
     if args.previews:
         cfg.output.previews = True
+    if args.jobs < 0:
+        raise SystemExit("traceforge process: --jobs must be 0 (one a usable CPU, the default) or a number of processes")
     if args.num_gpus and (args.engine != "ray" or args.num_gpus < 0):
         raise SystemExit("traceforge process: --num-gpus needs --engine ray and a positive number (GPUs per worker)")
     shard = None
@@ -158,7 +160,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="chunks without sidecar segments: motion events (default) or fixed windows of chunk.window frames")
     pr.add_argument("--query-stride", type=int, metavar="N",
                     help="a triplet every N frames of each chunk (default 5); 0 = one triplet per chunk")
-    pr.add_argument("--jobs", type=int, default=1, help="inputs processed in parallel (processes)")
+    pr.add_argument("--jobs", type=int, default=0,
+                    help="inputs processed in parallel (processes); 0 (default): one a usable CPU, within "
+                         "the available memory (2 GiB a job), 1 with learned backends")
     pr.add_argument("--overwrite", action="store_true", help="redo inputs that are already complete")
     pr.add_argument("--engine", choices=["local", "ray"], default="local",
                     help="local: --jobs processes; ray: one Ray task per input (the ray extra; docs/scale.md)")

@@ -44,3 +44,44 @@ def prefetch_depth(width: int, height: int, planes: int = 3) -> int:
     """Frames to decode ahead for frames of this size: :data:`PREFETCH_BYTES` worth, 4 to 64 (64
     720p frames were 177 MB)."""
     return int(min(64, max(4, PREFETCH_BYTES // max(1, width * height * planes))))
+
+
+def usable_cpus() -> int:
+    """CPUs this process may use: its affinity mask, within a cgroup's CPU quota (a container limited
+    to 2 of 16 CPUs sees 16 in ``os.cpu_count``)."""
+    import os
+
+    n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    try:
+        with open("/sys/fs/cgroup/cpu.max") as f:
+            quota, period = f.read().split()[:2]
+        if quota != "max":
+            n = min(n, max(1, int(int(quota) // int(period))))
+    except (OSError, ValueError):
+        pass
+    return max(1, n)
+
+
+def available_bytes() -> int | None:
+    """Memory the system can give without swapping (``MemAvailable``), within a cgroup's limit;
+    None where neither is known."""
+    out = None
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    out = int(line.split()[1]) * 1024
+                    break
+    except (OSError, ValueError):
+        pass
+    try:
+        with open("/sys/fs/cgroup/memory.max") as f:
+            limit = f.read().strip()
+        with open("/sys/fs/cgroup/memory.current") as f:
+            used = int(f.read().strip())
+        if limit != "max":
+            free = max(0, int(limit) - used)
+            out = free if out is None else min(out, free)
+    except (OSError, ValueError):
+        pass
+    return out
