@@ -42,8 +42,16 @@ def cmd_serve(args: argparse.Namespace) -> int:
     store = open_store(args.data, args.db)  # creates the schema before any worker polls it
     app = create_app(settings, store)
     workers = None
-    if args.workers > 0:
-        workers = LocalWorkers(args.workers, settings_from_args(args), verbose=getattr(args, "verbose", 0)).start()
+    n = args.workers
+    if n == "auto":
+        from traceforge.batch import auto_jobs
+        from traceforge.memory import usable_cpus
+        from traceforge.workers.settings import base_config
+
+        n, why = auto_jobs(usable_cpus(), base_config(settings_from_args(args)))
+        log.info("%d local worker%s (%s)", n, "s" if n != 1 else "", why)
+    if n > 0:
+        workers = LocalWorkers(n, settings_from_args(args), verbose=getattr(args, "verbose", 0)).start()
     class _Server(uvicorn.Server):
         def handle_exit(self, sig: int, frame: object) -> None:
             # A Ctrl-C or a group SIGTERM reaches the workers too: do not restart them while we stop.
@@ -170,6 +178,19 @@ def _data_db(p: argparse.ArgumentParser) -> None:
                    help="job store URL (postgresql://...) [env TRACEFORGE_DB; default: SQLite in DATA]")
 
 
+def _workers(value: str) -> int | str:
+    """``--workers``: "auto" or a number of processes, 0 or more."""
+    if value == "auto":
+        return value
+    try:
+        n = int(value)
+    except ValueError:
+        n = -1
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"expected auto or a number of worker processes (0: none), got {value!r}")
+    return n
+
+
 def add_commands(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
     """Add ``serve``, ``worker``, ``submit`` and ``token`` to a ``traceforge`` subparsers object."""
     s = subparsers.add_parser("serve", help="run the REST API with N local worker processes")
@@ -177,7 +198,9 @@ def add_commands(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser
     s.set_defaults(nice=_env_int("TRACEFORGE_WORKER_NICE", 10))
     s.add_argument("--host", default="127.0.0.1", help="listen address (default %(default)s)")
     s.add_argument("--port", type=int, default=8000, help="listen port (default %(default)s)")
-    s.add_argument("--workers", type=int, default=1, help="local worker processes, restarted if they die (default 1)")
+    s.add_argument("--workers", type=_workers, default="auto",
+                   help="local worker processes, restarted if they die; 0: none (the API alone); default auto: "
+                        "one a usable CPU within the available memory (2 GiB a worker), 1 with learned weights")
     s.add_argument("--max-upload-mb", type=float, default=DEFAULT_MAX_UPLOAD_MB, help="upload size limit, MiB")
     s.add_argument("--upload-idle-s", type=_positive_float,
                    default=str(env_value("TRACEFORGE_UPLOAD_IDLE_S", float, DEFAULT_UPLOAD_IDLE_S)),

@@ -115,6 +115,19 @@ def add_worker_arguments(p: argparse.ArgumentParser, with_data: bool = True, sta
         p.add_argument("--exit-when-idle", action="store_true", help="exit when no job is runnable")
 
 
+def base_config(s: WorkerSettings):
+    """The pipeline config a worker starts each job from: ``--config`` with the ``--set`` items over
+    it. Previews are on by default in the service (the web page shows them); a config file that sets
+    ``output.previews``, or a job's ``options.config``, decides for itself."""
+    from traceforge.config import Config, deep_merge, from_dict, parse_overrides, read_config_dict
+
+    raw = deep_merge(read_config_dict(s.config_path), parse_overrides(s.config_set))
+    cfg = from_dict(raw, Config, str(s.config_path or "config"))
+    if "previews" not in (raw.get("output") or {}):
+        cfg.output.previews = True
+    return cfg
+
+
 def settings_from_args(args: argparse.Namespace) -> WorkerSettings:
     return WorkerSettings(
         data_dir=args.data, db_url=args.db, store_url=getattr(args, "store", None), config_path=args.config,

@@ -34,7 +34,7 @@ from .layout import AttemptDirError, finish_attempt
 from .storage import open_storage
 from .stores import open_store
 from .lease import Lease
-from .settings import WorkerSettings
+from .settings import WorkerSettings, base_config
 
 log = logging.getLogger(__name__)
 
@@ -99,14 +99,7 @@ class Worker:
 
     def base_config(self) -> Any:
         if self._base_cfg is None:
-            from traceforge.config import Config, deep_merge, from_dict, parse_overrides, read_config_dict
-
-            raw = deep_merge(read_config_dict(self.s.config_path), parse_overrides(self.s.config_set))
-            self._base_cfg = from_dict(raw, Config, str(self.s.config_path or "config"))
-            # Previews are on by default in the service (the web page shows them); a --config file that
-            # sets output.previews, or a job's options.config, decides for itself.
-            if "previews" not in (raw.get("output") or {}):
-                self._base_cfg.output.previews = True
+            self._base_cfg = base_config(self.s)
         return self._base_cfg
 
     def run(self) -> int:

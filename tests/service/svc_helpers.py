@@ -62,7 +62,7 @@ def free_port() -> int:
 class Server:
     """``python -m traceforge.service.cli serve`` in a subprocess, logging to ``DATA/serve.log``."""
 
-    def __init__(self, data: Path, config: Path, workers: int = 2, lease_s: float = 3.0, heartbeat_s: float = 1.0,
+    def __init__(self, data: Path, config: Path, workers: int | None = 2, lease_s: float = 3.0, heartbeat_s: float = 1.0,
                  extra: list[str] | None = None):
         self.data = data
         self.port = free_port()
@@ -70,7 +70,8 @@ class Server:
         data.mkdir(parents=True, exist_ok=True)
         self.log_path = data.parent / f"{data.name}-serve.log"
         argv = [sys.executable, "-m", "traceforge.service.cli", "-v", "serve", "--data", str(data), "--port", str(self.port),
-                "--workers", str(workers), "--config", str(config), "--lease-s", str(lease_s),
+                *(("--workers", str(workers)) if workers is not None else ()), "--config", str(config),
+                "--lease-s", str(lease_s),
                 "--heartbeat-s", str(heartbeat_s), "--poll-s", "0.2", "--backoff-s", "0.5",
                 "--max-upload-mb", str(MAX_UPLOAD_MB), "--no-access-log", *(extra or [])]
         env = dict(os.environ, TRACEFORGE_API_TOKENS=",".join(f"{o}:{t}" for o, t in TOKENS.items()),

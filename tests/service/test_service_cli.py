@@ -143,3 +143,35 @@ def test_sigterm_gives_the_job_back(tmp_path, clips):
     assert job.status == "queued" and job.attempts == 0, job
     assert [e["kind"] for e in store.events(job_id)][-1] == "released"
     store.close()
+
+
+def test_serve_starts_a_worker_a_cpu_by_default(tmp_path, clips):
+    """``serve`` without ``--workers``: as many local workers as ``process --jobs 0`` would run
+    processes (:func:`traceforge.batch.auto_jobs`: one a usable CPU within the available memory),
+    each a ``traceforge.workers`` child of the server; ``--workers -1`` is refused in one line."""
+    import time
+    from pathlib import Path
+
+    from traceforge.batch import auto_jobs
+    from traceforge.config import Config
+    from traceforge.memory import usable_cpus
+
+    want, why = auto_jobs(usable_cpus(), Config())
+    with Server(tmp_path / "data", clips["cfg"], workers=None) as srv:
+        deadline, kids = time.monotonic() + 30, []
+        while time.monotonic() < deadline:
+            kids = []
+            for d in Path("/proc").iterdir():
+                try:
+                    argv = (d / "cmdline").read_bytes().split(b"\0")
+                except (OSError, ValueError):
+                    continue
+                if b"traceforge.workers" in argv and str(srv.proc.pid).encode() in argv:
+                    kids.append(d.name)
+            if len(kids) >= want:
+                break
+            time.sleep(0.2)
+        assert len(kids) == want, (kids, srv.tail())
+        assert f"{want} local worker{'s' if want != 1 else ''} ({why})" in srv.tail()
+    r = _cli("serve", "--data", str(tmp_path / "d2"), "--workers", "-1")
+    assert r.returncode == 2 and "expected auto or a number of worker processes (0: none), got '-1'" in r.stderr
