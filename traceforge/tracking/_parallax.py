@@ -52,6 +52,17 @@ def _lin(H: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return p, G / w[:, None, None]
 
 
+def _lin_along(H: np.ndarray, x: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_lin`'s map places p (n, 2) and its parallax Jacobian applied to the epipole
+    term, ``G e`` (n, 2), without the (n, 2, 3) Jacobian (the same products and sums): a plane fit
+    reads thousands of pixels a frame, and building G was a seventh of its time."""
+    h = np.concatenate([x, np.ones((len(x), 1))], 1) @ H.T
+    w = h[:, 2]
+    p = h[:, :2] / w[:, None]
+    inv = 1.0 / w
+    return p, np.stack([inv * e[0] + (-p[:, 0] / w) * e[2], inv * e[1] + (-p[:, 1] / w) * e[2]], 1)
+
+
 def _start(r: np.ndarray, p: np.ndarray) -> np.ndarray | None:
     """Unit epipole term from residuals r (n, 2) at map places p: each residual lies on the line
     through its place towards the epipole, so ``cross(r, e12 - p e3) = 0`` (least squares)."""
@@ -164,5 +175,4 @@ class Parallax:
         off the static layer's map ``H``; zeros where it has none (or the frame has none)."""
         if self.e is None or not len(idx):
             return np.zeros((len(idx), 2))
-        _, G = _lin(H, q[idx].astype(np.float64))
-        return self.rho(idx)[:, None] * np.einsum("nij,j->ni", G, self.e)
+        return self.rho(idx)[:, None] * _lin_along(H, q[idx].astype(np.float64), self.e)[1]

@@ -28,7 +28,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ._parallax import Parallax, _lin
+from ._parallax import Parallax, _lin_along
 
 PLAIN = 2.0  # grey levels a pixel (gradient of the blurred reference) below which a pixel is plain
 MARGIN = 3  # pixels around a region its fit reads (its edges); 2-5 give the same figures
@@ -43,6 +43,7 @@ MIN_RIM = 3  # ... has this many points of known parallax ...
 RIM_PX = 1.0  # ... the plane extended to them agrees with theirs (median, pixels in this frame)
 INSET = 4.0  # pixels a plain region ends short of its edges, about
 NORM = 100.0  # pixels: the scale of u, v in the fit (conditioning)
+RIDGE = 1e-9 * np.eye(3)  # keeps a region's normal equations solvable before its edges say anything
 
 
 def gradient(img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -135,8 +136,7 @@ class Planes:
     @staticmethod
     def _fit(reg: _Region, cur: np.ndarray, H: np.ndarray, e: np.ndarray) -> None:
         """Gauss-Newton steps of ``reg.a`` with this frame added to the frames before it."""
-        ph, G = _lin(H, reg.xy)
-        g = np.einsum("nij,j->ni", G, e)
+        ph, g = _lin_along(H, reg.xy, e)
         for _ in range(ITERS):
             a_lin = reg.a.copy()
             pos = (ph + (reg.xt @ a_lin)[:, None] * g).astype(np.float32)
@@ -150,7 +150,7 @@ class Planes:
             wJ = wt[:, None] * J
             A = wJ.T @ J
             b = A @ a_lin - wJ.T @ r
-            reg.a = np.linalg.solve(reg.A + A + 1e-9 * np.eye(3), reg.b + b)
+            reg.a = np.linalg.solve(reg.A + A + RIDGE, reg.b + b)
         reg.A += A
         reg.b += b
         reg.frames += 1
@@ -160,10 +160,9 @@ class Planes:
     def _certain(reg: _Region, xq: np.ndarray, xp: np.ndarray, H: np.ndarray, e: np.ndarray) -> bool:
         """Whether the standard error of the plane's parallax shift at each of its points (``xq``
         reference places, ``xp`` their fit coordinates) is within SE_PX in this frame."""
-        cov = np.linalg.inv(reg.A + 1e-9 * np.eye(3)) * reg.sigma2
+        cov = np.linalg.inv(reg.A + RIDGE) * reg.sigma2
         se_rho = np.sqrt(np.maximum(np.einsum("ni,ij,nj->n", xp, cov, xp), 0.0))
-        _, G = _lin(H, xq)
-        return bool(np.all(se_rho * np.linalg.norm(np.einsum("nij,j->ni", G, e), axis=1) <= SE_PX))
+        return bool(np.all(se_rho * np.linalg.norm(_lin_along(H, xq, e)[1], axis=1) <= SE_PX))
 
     def _rim_agrees(self, reg: _Region, H: np.ndarray, par: Parallax) -> bool:
         """Whether the plane, extended to the region's rim, meets enough of the rim's points of
@@ -173,8 +172,7 @@ class Planes:
         rho, known = par.own(reg.rim, explained=False)
         if known.sum() < MIN_RIM:
             return False
-        _, G = _lin(H, self.q[reg.rim[known]].astype(np.float64))
-        g = np.linalg.norm(np.einsum("nij,j->ni", G, par.e), axis=1)
+        g = np.linalg.norm(_lin_along(H, self.q[reg.rim[known]].astype(np.float64), par.e)[1], axis=1)
         plane = reg.meet[known] @ reg.a
         # The plain region ends a few pixels short of its edge (the blur, the opening): the plane
         # may change by its slope over that much before it meets its rim.
