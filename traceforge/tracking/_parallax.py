@@ -55,8 +55,9 @@ def _lin(H: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _lin_along(H: np.ndarray, x: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_lin`'s map places p (n, 2) and its parallax Jacobian applied to the epipole
     term, ``G e`` (n, 2), without the (n, 2, 3) Jacobian (the same products and sums): a plane fit
-    reads thousands of pixels a frame, and building G was a seventh of its time."""
-    h = np.concatenate([x, np.ones((len(x), 1))], 1) @ H.T
+    reads thousands of pixels a frame, and building G was a seventh of its time. ``x`` (n, 2), or
+    (n, 3) homogeneous ``[u, v, 1]`` (a region's pixels, kept so)."""
+    h = (x if x.shape[1] == 3 else np.concatenate([x, np.ones((len(x), 1))], 1)) @ H.T
     w = h[:, 2]
     p = h[:, :2] / w[:, None]
     inv = 1.0 / w

@@ -65,6 +65,8 @@ class _Region:
         self.xy, self.ref, self.points, self.rim = xy, ref, points, rim
         self.meet = np.c_[meet / NORM, np.ones(len(meet))]  # where each rim point meets the region
         self.xt = np.c_[xy / NORM, np.ones(len(xy))]
+        self.xh = np.c_[xy, np.ones(len(xy))]  # homogeneous pixels (_lin_along)
+        self.xq = self.xp = None  # its grid points' reference places and fit coordinates (Planes.update)
         self.A, self.b = np.zeros((3, 3)), np.zeros(3)  # the frames' quadratics: A a = b
         self.a = np.zeros(3)
         self.frames = 0
@@ -128,15 +130,18 @@ class Planes:
                 rho_out[reg.points] = np.nan
                 continue
             self._fit(reg, cur, H, e)
-            xq = self.q[reg.points].astype(np.float64)
-            xp = np.c_[xq / NORM, np.ones(len(xq))]
+            if reg.xq is None:
+                reg.xq = self.q[reg.points].astype(np.float64)
+                reg.xp = np.c_[reg.xq / NORM, np.ones(len(reg.xq))]
+            xq, xp = reg.xq, reg.xp
             sure = reg.frames >= MIN_FRAMES and self._certain(reg, xq, xp, H, e) and self._rim_agrees(reg, H, par)
             rho_out[reg.points[static]] = (xp @ reg.a)[static] if sure else np.nan
 
     @staticmethod
     def _fit(reg: _Region, cur: np.ndarray, H: np.ndarray, e: np.ndarray) -> None:
         """Gauss-Newton steps of ``reg.a`` with this frame added to the frames before it."""
-        ph, g = _lin_along(H, reg.xy, e)
+        ph, g = _lin_along(H, reg.xh, e)
+        g0, g1 = g[:, 0].copy(), g[:, 1].copy()
         for _ in range(ITERS):
             a_lin = reg.a.copy()
             pos = (ph + (reg.xt @ a_lin)[:, None] * g).astype(np.float32)
@@ -146,7 +151,7 @@ class Planes:
             ok = np.isfinite(r)  # outside the frame
             r = np.where(ok, r, 0.0)
             wt = np.where(ok, 1.0 / (1.0 + (r / ROBUST) ** 2), 0.0)
-            J = np.where(ok, dx * g[:, 0] + dy * g[:, 1], 0.0)[:, None] * reg.xt
+            J = np.where(ok, dx * g0 + dy * g1, 0.0)[:, None] * reg.xt
             wJ = wt[:, None] * J
             A = wJ.T @ J
             b = A @ a_lin - wJ.T @ r
