@@ -108,9 +108,13 @@ class Cluster:
         self._tell_s3("start", "started")
 
     def _tell_s3(self, what: str, answer: str) -> None:
+        # The answers seen so far are counted before the command is sent: counted after it, a fast
+        # answer was taken for an old one and waited for again (a CI run timed out on "started").
+        log = self.logs / "moto.log"
+        before = (log.read_text() if log.exists() else "").count(answer)
         self.s3.stdin.write(what + "\n")
         self.s3.stdin.flush()
-        _wait_for(self.logs / "moto.log", self.s3, f"moto {what}", ready=answer, count=True)
+        _wait_for(log, self.s3, f"moto {what}", ready=answer, before=before)
 
     def processes(self) -> list:
         """Every process in the namespace (psutil), those gone meanwhile left out."""
@@ -190,12 +194,11 @@ def netns_ok(name: str) -> bool:
 
 
 def _wait_for(log: Path, proc: subprocess.Popen, what: str, timeout: float = 90, ready: str = "block forever",
-              count: bool = False) -> None:
-    """Until ``ready`` is in ``log`` (with ``count``: once more than when called)."""
+              before: int = 0) -> None:
+    """Until ``ready`` is in ``log`` more than ``before`` times."""
     def seen() -> int:
         return (log.read_text() if log.exists() else "").count(ready)
 
-    before = seen() if count else 0
     deadline = time.time() + timeout
     while seen() <= before:
         if proc.poll() is not None or time.time() > deadline:
