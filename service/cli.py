@@ -42,16 +42,16 @@ def cmd_serve(args: argparse.Namespace) -> int:
     store = open_store(args.data, args.db)  # creates the schema before any worker polls it
     app = create_app(settings, store)
     workers = None
-    n = args.workers
+    n, ws = args.workers, settings_from_args(args)
     if n == "auto":
         from traceforge.batch import auto_jobs
         from traceforge.memory import usable_cpus
         from traceforge.workers.settings import base_config
 
-        n, why = auto_jobs(usable_cpus(), base_config(settings_from_args(args)))
+        n, why = auto_jobs(usable_cpus(), base_config(ws))
         log.info("%d local worker%s (%s)", n, "s" if n != 1 else "", why)
     if n > 0:
-        workers = LocalWorkers(n, settings_from_args(args), verbose=getattr(args, "verbose", 0)).start()
+        workers = LocalWorkers(n, ws, verbose=getattr(args, "verbose", 0)).start()
     class _Server(uvicorn.Server):
         def handle_exit(self, sig: int, frame: object) -> None:
             # A Ctrl-C or a group SIGTERM reaches the workers too: do not restart them while we stop.

@@ -69,3 +69,14 @@ def fixed_config(window: int = 24, pose: str = "auto"):
     cfg.chunk.window = window
     cfg.pose = pose
     return cfg
+
+
+def tracked(name: str, clip, q: np.ndarray):
+    """Tracker ``name`` with the default config, on the frames the pipeline tracks
+    (:func:`traceforge.tracking.schedule.frames_to_track`: every frame, by default)."""
+    from traceforge.config import Config
+    from traceforge.registry import TRACKERS
+    from traceforge.tracking.schedule import track_scheduled
+
+    cfg = Config()
+    return track_scheduled(TRACKERS.create(name, cfg), clip, q, cfg.track)

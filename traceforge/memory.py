@@ -14,6 +14,7 @@ import ctypes
 import ctypes.util
 import gc
 import logging
+import os
 
 log = logging.getLogger(__name__)
 _trim = None
@@ -49,8 +50,6 @@ def prefetch_depth(width: int, height: int, planes: int = 3) -> int:
 def usable_cpus() -> int:
     """CPUs this process may use: its affinity mask, within a cgroup's CPU quota (a container limited
     to 2 of 16 CPUs sees 16 in ``os.cpu_count``)."""
-    import os
-
     n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     try:
         with open("/sys/fs/cgroup/cpu.max") as f:

@@ -8,6 +8,8 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
+from pathlib import Path
 
 import httpx
 import pytest
@@ -149,9 +151,6 @@ def test_serve_starts_a_worker_a_cpu_by_default(tmp_path, clips):
     """``serve`` without ``--workers``: as many local workers as ``process --jobs 0`` would run
     processes (:func:`traceforge.batch.auto_jobs`: one a usable CPU within the available memory),
     each a ``traceforge.workers`` child of the server; ``--workers -1`` is refused in one line."""
-    import time
-    from pathlib import Path
-
     from traceforge.batch import auto_jobs
     from traceforge.config import Config
     from traceforge.memory import usable_cpus

@@ -16,20 +16,11 @@ import pytest
 from traceforge import geometry as geo
 from traceforge.config import Config
 from traceforge.io import open_source
-from traceforge.registry import TRACKERS
-from traceforge.tracking.schedule import track_scheduled
 from traceforge.types import Chunk, Clip
 
+from scenetools import tracked
 from tapvid import tapvid_metrics
 from tum_tracks import TumGroundTruth
-
-
-def tracked(name: str, clip: Clip, q: np.ndarray):
-    """Tracker ``name`` with the default config, on the frames the pipeline tracks
-    (:func:`traceforge.tracking.schedule.frames_to_track`: every frame, by default)."""
-    cfg = Config()
-    return track_scheduled(TRACKERS.create(name, cfg), clip, q, cfg.track)
-
 
 pytestmark = pytest.mark.real
 log = logging.getLogger(__name__)
@@ -161,8 +152,7 @@ def test_a_grid_lost_to_a_cut_comes_back_with_its_scene(shared_data):
     fr = np.concatenate([scene, other, scene])
     T, H, W = fr.shape[:3]
     q = geo.grid_points(W, H, 20)
-    tr = tracked("flowlk", 
-        Clip(chunk=Chunk(0, 0, T), frames=fr, depth=None, indices=np.arange(T), fps=30.0), q)
+    tr = tracked("flowlk", Clip(chunk=Chunk(0, 0, T), frames=fr, depth=None, indices=np.arange(T), fps=30.0), q)
     pinned = (tr.vis & (tr.conf >= 0.5)).sum(1)
     assert pinned[16:28].max() <= 2, pinned[16:28]
     back = 28 + 3  # the same frame as frame 3

@@ -10,19 +10,12 @@ import pytest
 from traceforge import geometry as geo
 from traceforge.config import Config
 from traceforge.registry import TRACKERS
-from traceforge.tracking.schedule import track_scheduled
 from traceforge.tracking._frames import FrameStore, work_scale
 from traceforge.types import Chunk, Clip
 
+from scenetools import tracked
+
 W, H, T = 320, 240, 48
-
-
-def tracked(name: str, clip: Clip, q: np.ndarray):
-    """Tracker ``name`` with the default config, on the frames the pipeline tracks
-    (:func:`traceforge.tracking.schedule.frames_to_track`: every frame, by default)."""
-    cfg = Config()
-    return track_scheduled(TRACKERS.create(name, cfg), clip, q, cfg.track)
-
 
 
 @pytest.fixture(scope="module")

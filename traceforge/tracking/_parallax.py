@@ -41,11 +41,17 @@ ROBUST_PX = 1.0  # residual scale of the epipole fit's robust weights
 MAX_EXTRAPOLATE = 12  # frames the epipole term is carried on at constant velocity
 
 
+def _place(H: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Map places p = H x (n, 2) of ``x`` (n, 2), or (n, 3) homogeneous ``[u, v, 1]``, and their
+    homogeneous scales w (n,)."""
+    h = (x if x.shape[1] == 3 else np.concatenate([x, np.ones((len(x), 1))], 1)) @ H.T
+    w = h[:, 2]
+    return h[:, :2] / w[:, None], w
+
+
 def _lin(H: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Map place p = H x (n, 2) and the parallax Jacobian G = [I | -p] / w (n, 2, 3)."""
-    h = np.concatenate([x, np.ones((len(x), 1))], 1) @ H.T
-    w = h[:, 2]
-    p = h[:, :2] / w[:, None]
+    p, w = _place(H, x)
     G = np.zeros((len(x), 2, 3))
     G[:, 0, 0] = G[:, 1, 1] = 1.0
     G[:, :, 2] = -p
@@ -55,11 +61,9 @@ def _lin(H: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _lin_along(H: np.ndarray, x: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_lin`'s map places p (n, 2) and its parallax Jacobian applied to the epipole
     term, ``G e`` (n, 2), without the (n, 2, 3) Jacobian (the same products and sums): a plane fit
-    reads thousands of pixels a frame, and building G was a seventh of its time. ``x`` (n, 2), or
-    (n, 3) homogeneous ``[u, v, 1]`` (a region's pixels, kept so)."""
-    h = (x if x.shape[1] == 3 else np.concatenate([x, np.ones((len(x), 1))], 1)) @ H.T
-    w = h[:, 2]
-    p = h[:, :2] / w[:, None]
+    reads thousands of pixels a frame, and building G was a seventh of its time. ``x`` as for
+    :func:`_place`."""
+    p, w = _place(H, x)
     inv = 1.0 / w
     return p, np.stack([inv * e[0] + (-p[:, 0] / w) * e[2], inv * e[1] + (-p[:, 1] / w) * e[2]], 1)
 

@@ -61,12 +61,14 @@ class _Region:
     """One plain region: the pixels its fit reads (n, 2) and their reference values, its grid
     points, its rim's grid points and where each meets it; its fit so far."""
 
-    def __init__(self, xy: np.ndarray, ref: np.ndarray, points: np.ndarray, rim: np.ndarray, meet: np.ndarray):
+    def __init__(self, xy: np.ndarray, ref: np.ndarray, points: np.ndarray, rim: np.ndarray, meet: np.ndarray,
+                 xq: np.ndarray):
         self.xy, self.ref, self.points, self.rim = xy, ref, points, rim
         self.meet = np.c_[meet / NORM, np.ones(len(meet))]  # where each rim point meets the region
         self.xt = np.c_[xy / NORM, np.ones(len(xy))]
         self.xh = np.c_[xy, np.ones(len(xy))]  # homogeneous pixels (_lin_along)
-        self.xq = self.xp = None  # its grid points' reference places and fit coordinates (Planes.update)
+        self.xq = np.c_[xq, np.ones(len(xq))]  # its grid points' reference places, homogeneous ...
+        self.xp = np.c_[xq / NORM, np.ones(len(xq))]  # ... and as fit coordinates
         self.A, self.b = np.zeros((3, 3)), np.zeros(3)  # the frames' quadratics: A a = b
         self.a = np.zeros(3)
         self.frames = 0
@@ -115,7 +117,8 @@ class Planes:
             inner = cv2.erode(mask, np.ones((3, 3), np.uint8)).astype(bool)
             edge = (np.argwhere(mask.astype(bool) & ~inner)[:, ::-1] + [u0, v0]).astype(np.float64)  # (u, v)
             near = np.argmin(((q[rim, None] - edge[None]) ** 2).sum(-1), axis=1)
-            self.regions.append(_Region(np.c_[u, v].astype(np.float64), ref[v, u], points, rim, edge[near]))
+            self.regions.append(_Region(np.c_[u, v].astype(np.float64), ref[v, u], points, rim, edge[near],
+                                        q[points].astype(np.float64)))
 
     def update(self, cur: np.ndarray, H: np.ndarray, par: Parallax, label: np.ndarray) -> None:
         """Fit each region's plane to frame t (``cur`` (H, W, 3) float32: the blurred frame and its
@@ -130,12 +133,8 @@ class Planes:
                 rho_out[reg.points] = np.nan
                 continue
             self._fit(reg, cur, H, e)
-            if reg.xq is None:
-                reg.xq = self.q[reg.points].astype(np.float64)
-                reg.xp = np.c_[reg.xq / NORM, np.ones(len(reg.xq))]
-            xq, xp = reg.xq, reg.xp
-            sure = reg.frames >= MIN_FRAMES and self._certain(reg, xq, xp, H, e) and self._rim_agrees(reg, H, par)
-            rho_out[reg.points[static]] = (xp @ reg.a)[static] if sure else np.nan
+            sure = reg.frames >= MIN_FRAMES and self._certain(reg, H, e) and self._rim_agrees(reg, H, par)
+            rho_out[reg.points[static]] = (reg.xp @ reg.a)[static] if sure else np.nan
 
     @staticmethod
     def _fit(reg: _Region, cur: np.ndarray, H: np.ndarray, e: np.ndarray) -> None:
@@ -162,12 +161,12 @@ class Planes:
         reg.sigma2 = float(np.sum(wt * r ** 2) / max(np.sum(wt), 1.0))
 
     @staticmethod
-    def _certain(reg: _Region, xq: np.ndarray, xp: np.ndarray, H: np.ndarray, e: np.ndarray) -> bool:
-        """Whether the standard error of the plane's parallax shift at each of its points (``xq``
-        reference places, ``xp`` their fit coordinates) is within SE_PX in this frame."""
+    def _certain(reg: _Region, H: np.ndarray, e: np.ndarray) -> bool:
+        """Whether the standard error of the plane's parallax shift at each of its points is within
+        SE_PX in this frame."""
         cov = np.linalg.inv(reg.A + RIDGE) * reg.sigma2
-        se_rho = np.sqrt(np.maximum(np.einsum("ni,ij,nj->n", xp, cov, xp), 0.0))
-        return bool(np.all(se_rho * np.linalg.norm(_lin_along(H, xq, e)[1], axis=1) <= SE_PX))
+        se_rho = np.sqrt(np.maximum(np.einsum("ni,ij,nj->n", reg.xp, cov, reg.xp), 0.0))
+        return bool(np.all(se_rho * np.linalg.norm(_lin_along(H, reg.xq, e)[1], axis=1) <= SE_PX))
 
     def _rim_agrees(self, reg: _Region, H: np.ndarray, par: Parallax) -> bool:
         """Whether the plane, extended to the region's rim, meets enough of the rim's points of

@@ -138,8 +138,7 @@ class FlowLKTracker:
                 run = act[~np.isin(act, kept)]
                 self._step(fs, t, run, qt, q, st, kept)
                 _mesh.mesh_affine(self.cfg, st, t, run, qt, q)
-                pinned = st.pinned(t, c.pinned_conf)
-                held = act[pinned[act]]
+                held = act[st.pinned(t, c.pinned_conf)[act]]
                 st.A_pin[held] = st.A[held]
                 still.keep(fs.blurred(t), run, st.P[t, run])
                 sh.fill(st, t, qt)

@@ -83,10 +83,6 @@ class Picked:
     def shape(self) -> tuple[int, ...]:
         return (len(self.idx), *self.base.shape[1:])
 
-    @property
-    def dtype(self):
-        return self.base.dtype
-
     def __array__(self, dtype=None, copy=None):
         out = self.base[self.idx]
         return out if dtype is None else out.astype(dtype)
