@@ -138,11 +138,23 @@ def test_pipeline_video_with_sidecar_K(orbit, tmp_path, capfd):
     s = float(np.median(scales))
     print("per-triplet scale / chunk scale:", np.round(np.array(scales) / s, 4))
     assert np.allclose(scales, s, rtol=0.02), scales  # one relative scale for the chunk
+    later_moving = []
     for f, (xyz, gt, v, depth_rel) in zip(refs, per):
         rel = np.linalg.norm(s * xyz - gt["xyz_ref"], axis=-1) / gt["xyz_ref"][..., 2]
-        static = v & ~gt["moving"][None]
-        print(f"ref {f}: static rel. error {np.median(rel[static]):.4f}, depth.png rel. error {depth_rel:.4f}")
+        static, moving = v & ~gt["moving"][None], v & gt["moving"][None]
+        mov = float(np.median(rel[moving])) if moving.sum() else np.nan
+        print(f"ref {f}: static rel. error {np.median(rel[static]):.4f}, moving {mov:.4f} ({moving.sum()} "
+              f"point-steps), depth.png rel. error {depth_rel:.4f}")
         assert np.median(rel[static]) <= 0.02 and depth_rel <= 0.03, (f, np.median(rel[static]), depth_rel)
+        if f > 0:
+            later_moving.append(rel[moving])
+    # The moving box's points in the later triplets (each query grid its own moving cluster): the
+    # depth they claim, pooled. Measured 0.021 over 891 point-steps; with the moving model on the first
+    # grid only 0.091 over 474 (the box points that pass the static test); with a 2 deg prefix for
+    # the later grids (colmap.LATER_PREFIX_DEG) 0.14 over 1358.
+    pooled = np.concatenate(later_moving)
+    print(f"later triplets' moving points: median rel. error {np.median(pooled):.4f} over {len(pooled)} point-steps")
+    assert len(pooled) >= 500 and np.median(pooled) <= 0.06
 
 
 def test_auto_picks_colmap_for_rgb():

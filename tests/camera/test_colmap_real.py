@@ -13,11 +13,15 @@ camera's; it is moved into the colour camera (``E gt E^-1``) and the colour came
 sidecar also registers the depth for AbsRel.
 Over frames 96-143 that ground truth disagrees with the recording's own depth and colour (a 1.4 deg
 step at frame 122; docs/rgbd.md): no estimate can be scored to 1.5 deg there, so triplets reaching
-into it get test_real_rgbd's bound for those frames (2.5 deg). (Measured: they are 1.2-2.4 deg off
-that ground truth, while our poses and the RGB-D sensor backend's agree to 0.93 deg median there.)
+into it are bounded by 3 deg. Where the shared data also holds the
+colour camera's SfM pseudo ground truth (Brachmann et al. 2021, ``groundtruth_sfm.txt``, made by
+scripts/import_7scenes_pgt.py), the test scores against that instead, with the must-hold's bounds
+everywhere: our poses, the RGB-D sensor backend's and the depth agree with it, not with the original
+ground truth, which drifts from it by 0.4 deg by frame 36 and 3.5 deg by frame 144.
 
-CI cost: one triplet every 10 frames (5 a chunk; the default 5 gives 9 and doubles the tracking);
-every triplet produced is scored. The default stride's figures are in docs/colmap.md.
+CI cost: redkitchen at the default query stride (9 triplets a chunk, the must-hold's); fr1_rpy at
+one triplet every 10 frames (its chunks are 2D as a whole, so each query frame says the same);
+every triplet produced is scored. The figures are in docs/colmap.md.
 """
 
 from __future__ import annotations
@@ -36,6 +40,10 @@ from traceforge.pipeline import process_input  # noqa: E402
 
 pytestmark = pytest.mark.real
 GT_DEFECT = (96, 144)  # redkitchen frames whose ground truth its own depth contradicts (docs/rgbd.md)
+# The bound there: scored as if it were an estimate against the SfM pseudo ground truth, that ground
+# truth is itself 1.3-2.3 deg off over these triplets' windows (0.1-0.9 deg over frames 0-95).
+DEFECT_DEG = 3.0
+SFM_GT = "groundtruth_sfm.txt"  # the colour camera's SfM pseudo ground truth, where the shared data has it
 
 
 def run(folder, out, name, query_stride=10, **colmap):
@@ -57,22 +65,36 @@ def report(name, scores, wall):
 
 
 def test_redkitchen_rgb_only(shared_data, tmp_path):
+    """At the default query stride (27 triplets), issue 33's must-hold: at least 26 of them 3D, each
+    within 1.5 deg and 10 % AbsRel, and over all of them at most 0.5 deg and 5 % of the path (median),
+    scored against the colour camera's SfM pseudo ground truth where the shared data has it
+    (``groundtruth_sfm.txt``: scripts/import_7scenes_pgt.py). Without it, against 7-Scenes' own
+    ground truth, which no estimate meets over frames 96-143 (the bound there is 3 deg) and whose
+    translation the metric RGB-D sensor backend itself misses by 6.4 % of the path: no translation
+    bound then. Measured (docs/colmap.md): 26 of 27; SfM pseudo ground truth 0.17 deg, 2.6 %, worst
+    0.83 deg; 7-Scenes' ground truth 0.32 deg, 6.5 %, worst 2.70 deg (frames 96-143)."""
     src = shared_data / "real" / "redkitchen_tum"
     folder = rgb_only_folder(src, tmp_path / "redkitchen")
     (folder / "traceforge.json").write_text(f'{{"K": {COLOR_K}, "fps": 30}}')
-    m, wall = run(folder, tmp_path / "out", "rk")
-    scores = score_triplets(tmp_path / "out" / "rk", src / "groundtruth.txt",
-                            calibrated_view(src, tmp_path / "view"), COLOR_FROM_DEPTH)
-    row = report("redkitchen_tum", scores, wall)
-    assert row["n"] == 15
+    m, wall = run(folder, tmp_path / "out", "rk", query_stride=5)
+    view = calibrated_view(src, tmp_path / "view")
+    pgt = src / SFM_GT
+    if pgt.is_file():  # the colour camera's own poses: no moving into it
+        scores = score_triplets(tmp_path / "out" / "rk", pgt, view)
+    else:
+        scores = score_triplets(tmp_path / "out" / "rk", src / "groundtruth.txt", view, COLOR_FROM_DEPTH)
+    row = report(f"redkitchen_tum against {pgt.name if pgt.is_file() else 'groundtruth.txt'}", scores, wall)
+    assert row["n"] == 27 and row["n_3d"] >= 26, [s.line() for s in scores if s.mode != "3d"]
     for s in scores:
         if s.mode != "3d":
             assert s.reason  # 2D says why
             continue
-        bound = 2.5 if s.frames[1] > GT_DEFECT[0] and s.frames[0] < GT_DEFECT[1] else 1.5
-        assert s.rot_deg <= bound, s.line()
+        defect = not pgt.is_file() and s.frames[1] > GT_DEFECT[0] and s.frames[0] < GT_DEFECT[1]
+        assert s.rot_deg <= (DEFECT_DEG if defect else 1.5), s.line()
         assert s.abs_rel <= 0.10, s.line()  # NaN fails too: every 3D triplet here has a checked map
-        assert s.trace_rel <= 0.15, s.line()  # the traces' own depth (measured 3.3-10.9 %, median 5.5 %)
+        assert s.trace_rel <= 0.15, s.line()  # the traces' own depth (measured 3.2-11.0 %, median 6.2 %)
+    if pgt.is_file():
+        assert row["rot_deg"] <= 0.5 and row["trans_pct"] <= 5.0, row
 
 
 def test_fr1_rpy_rgb_only(shared_data, tmp_path):

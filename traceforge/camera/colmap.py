@@ -155,7 +155,7 @@ class ColmapBackend:
 
         # Each query frame's depth map against the sparse points, before any grid point takes its depth.
         why = check_query_depth(clip, poses, depth, pts, Kest, c, pc, q)
-        cls = classify_grid(tracks, poses, good, Kest, dense, c, moving=True)
+        cls = classify_grid(tracks, poses, good, Kest, dense, c, moving=True, births=query_births(clip, tracks))
         zpts, info = grid_point_depth(tracks, poses, good, Kest, cls, c)
         q.update(info)
         # the reference grid: the points queried in frame 0 (later query frames' grids are stacked
@@ -214,8 +214,26 @@ def _frames(poses: np.ndarray, good: np.ndarray) -> np.ndarray:
     return Rt
 
 
+# A later query grid's moving point needs this much angle (deg) in its consistent prefix. Its grid
+# often starts while an object is already moving, and a motion along the epipolar lines stays within
+# the prefix test's 1 px for a while: on the synthetic orbit at 2 deg such prefixes put two later
+# grids' box points 19 and 61 % off in depth (230-320 point-steps), at 3 deg they stay without
+# depth; redkitchen's later grids (drifting tracks on plain cabinet fronts) keep their depth at 3
+# deg, not at 4 (docs/colmap.md).
+LATER_PREFIX_DEG = 3.0
+
+
+def query_births(clip: Clip, tracks: Tracks) -> np.ndarray:
+    """(N,) the query frame each stacked grid column was queried in (``clip.queries``, grid after grid)."""
+    N = tracks.vis.shape[1]
+    qs = np.asarray(clip.queries or (0,), int)
+    if N % len(qs):
+        return np.zeros(N, int)
+    return np.repeat(qs, N // len(qs))
+
+
 def classify_grid(tracks: Tracks, poses: np.ndarray, good: np.ndarray, K: np.ndarray, dense: np.ndarray,
-                  c: ColmapConfig, moving: bool = False) -> dict:
+                  c: ColmapConfig, moving: bool = False, births: np.ndarray | None = None) -> dict:
     """Static or moving, and the reference-frame 3D position, of every tracked grid point.
 
     Static: the multi-view DLT of the track with the known poses, re-triangulated on its inlier
@@ -223,9 +241,11 @@ def classify_grid(tracks: Tracks, poses: np.ndarray, good: np.ndarray, K: np.nda
     of its observations are inliers and none is further than ``static_max_px`` (long LK tracks drift
     by a few pixels; a moving object's track leaves the camera model by tens). The dense reference
     depth, lifted, replaces the triangulation when it passes the same test (a patch matched in 3-4
-    views is more accurate than a drifting track). With ``moving``: the others that are seen in the
-    reference frame are moving; their reference 3D is the DLT of the longest prefix of the track that
-    is still consistent (the object has not moved yet), else the dense depth.
+    views is more accurate than a drifting track). With ``moving``: the others that are seen in their
+    query frame (``births``, (N,); 0 for all without) are moving; their reference 3D is the DLT of the
+    longest prefix of the track from that frame on that is still consistent (the object has not moved
+    yet), else (the reference grid only) the dense depth. A later query grid's prefix DLT needs
+    ``LATER_PREFIX_DEG`` of angle.
     """
     from ._sfm import centres_of, max_angle_deg, normalised, reproj_errors, triangulate
 
@@ -283,26 +303,29 @@ def classify_grid(tracks: Tracks, poses: np.ndarray, good: np.ndarray, K: np.nda
         return Xc, ok, a
 
     last_vis = np.where(vis.any(0), T - 1 - np.argmax(vis[::-1], axis=0), 0)
-    # Moving: longest consistent prefix (binary search per point, vectorised).
-    mov = ~static_all & vis[0]
-    lo = np.zeros(N, int)  # known consistent up to lo (a single view always is)
-    hi = last_vis.copy()  # first frame known inconsistent (or the end)
+    birth = np.zeros(N, int) if births is None else np.asarray(births, int)
+    later = birth > 0
+    # Moving: longest consistent prefix from the query frame on (binary search per point, vectorised).
+    mov = ~static_all & vis[birth, np.arange(N)]
+    lo = birth.copy()  # known consistent up to lo (a single view always is)
+    hi = np.maximum(last_vis, lo)  # first frame known inconsistent (or the end)
+    min_deg = np.where(later, max(LATER_PREFIX_DEG, c.point_min_angle_deg), c.point_min_angle_deg)
     Xp = np.full((N, 3), np.nan)
     for _ in range(int(np.ceil(np.log2(max(T, 2)))) + 1):
         mid = (lo + hi + 1) // 2
         Xm, okm, angm = consistent(mid)
         okm &= mov
-        good_m = okm & (angm >= c.point_min_angle_deg)
+        good_m = okm & (angm >= min_deg)
         Xp[good_m] = Xm[good_m]
         lo = np.where(okm, mid, lo)
         hi = np.where(okm | ~mov, hi, mid - 1)
         hi = np.maximum(hi, lo)
     has_p = mov & np.isfinite(Xp[:, 0])
     X_ref[has_p] = Xp[has_p]
-    from_dense = mov & ~has_p & np.isfinite(zd)
+    from_dense = mov & ~later & ~has_p & np.isfinite(zd)
     X_ref[from_dense] = Xd[from_dense]
     out.update(X_ref=X_ref, moving=mov, prefix=np.where(mov, lo, T - 1), moving_prefix_dlt=has_p,
-               moving_dense=from_dense, zd=zd, Xd=Xd)
+               moving_dense=from_dense, zd=zd, Xd=Xd, birth=birth)
     return out
 
 
@@ -329,23 +352,48 @@ def register_frames(tracks: Tracks, poses: np.ndarray, good: np.ndarray, K: np.n
 def grid_point_depth(tracks: Tracks, poses: np.ndarray, good: np.ndarray, K: np.ndarray, cls: dict,
                      c: ColmapConfig) -> tuple[np.ndarray, dict]:
     """Depth (T, N) of every tracked query point in every frame (NaN = unknown), from
-    :func:`classify_grid`'s reference 3D: static points are fixed in the world; the moving cluster
-    moves rigidly, one motion per frame (PnP RANSAC of its reference points against their tracked
-    pixels), after the prefix in which each point is still static."""
-    from ._sfm import normalised, reproj_errors, triangulate
-
+    :func:`classify_grid`'s reference 3D: static points are fixed in the world; each query grid's
+    moving points are one cluster that moves rigidly, one motion per frame (PnP RANSAC of its
+    reference points against their tracked pixels), after the prefix in which each point is still
+    static."""
     uv = tracks.uv.astype(np.float64)
     T, N = tracks.vis.shape
     vis = cls["vis"]
     Rt = _frames(poses, good)
     X_ref, static_all, moving, prefix = cls["X_ref"], cls["static"], cls["moving"], cls["prefix"]
-    tt = np.arange(T)[:, None]
     z = np.full((T, N), np.nan)
     pc = np.einsum("tij,nj->tni", Rt[:, :, :3], np.nan_to_num(X_ref)) + Rt[:, None, :, 3]
     fin = np.isfinite(X_ref[:, 0])
     stat_z = np.where(fin[None] & vis, pc[..., 2], np.nan)
     z[:, static_all] = stat_z[:, static_all]
-    mv = np.flatnonzero(moving & fin)
+    mv_all = np.flatnonzero(moving & fin)
+    birth = cls.get("birth", np.zeros(N, int))
+    n_pnp = 0
+    for b in np.unique(birth[mv_all]):  # each query grid's moving points are a cluster of their own
+        mv = mv_all[birth[mv_all] == b]
+        z[:, mv], n = _cluster_depth(mv, uv, vis, prefix, X_ref, Rt, K, c)
+        n_pnp += n
+    z[~vis] = np.nan
+    st = cls["static_tri"]
+    info = {
+        "grid_static": int(static_all.sum()),
+        "grid_static_triangulated": int(st.sum()),
+        "grid_static_dense": int(cls["static_dense"].sum()),
+        "grid_moving": int(moving.sum()),
+        "grid_moving_with_depth": int(len(mv_all)),
+        "moving_pnp_frames": n_pnp,
+        "grid_tri_angle_deg": float(np.median(cls["ang"][st])) if st.any() else 0.0,
+    }
+    return z, info
+
+
+def _cluster_depth(mv: np.ndarray, uv: np.ndarray, vis: np.ndarray, prefix: np.ndarray, X_ref: np.ndarray,
+                   Rt: np.ndarray, K: np.ndarray, c: ColmapConfig) -> tuple[np.ndarray, int]:
+    """Depth (T, len(mv)) of one moving cluster ``mv`` and its number of PnP'd frames."""
+    from ._sfm import normalised, reproj_errors, triangulate
+
+    T = len(uv)
+    tt = np.arange(T)[:, None]
     in_prefix = (tt <= prefix[None])[:, mv]
     vis_m = vis[:, mv]
     Xm = X_ref[mv].copy()
@@ -373,19 +421,7 @@ def grid_point_depth(tracks: Tracks, poses: np.ndarray, good: np.ndarray, K: np.
     else:
         pcm = np.einsum("tij,nj->tni", Rt[:, :, :3], np.nan_to_num(Xm)) + Rt[:, None, :, 3]
         zm = np.where(in_prefix & vis_m, pcm[..., 2], np.nan)
-    z[:, mv] = zm
-    z[~vis] = np.nan
-    st = cls["static_tri"]
-    info = {
-        "grid_static": int(static_all.sum()),
-        "grid_static_triangulated": int(st.sum()),
-        "grid_static_dense": int(cls["static_dense"].sum()),
-        "grid_moving": int(moving.sum()),
-        "grid_moving_with_depth": int(len(mv)),
-        "moving_pnp_frames": n_pnp,
-        "grid_tri_angle_deg": float(np.median(cls["ang"][st])) if st.any() else 0.0,
-    }
-    return z, info
+    return zm, n_pnp
 
 
 def _cluster_motion(X: np.ndarray, uv: np.ndarray, vis: np.ndarray, in_prefix: np.ndarray, Rt: np.ndarray,
