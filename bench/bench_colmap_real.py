@@ -14,8 +14,11 @@ the colour camera), then:
   triplet windows as ours and scored the same way. A window counts as 3D when its reference frame and
   at least 90 % of its frames are registered (our backend's own rule, ``camera.min_good_frames``).
 
-Printed per input and method: wall seconds, triplets 3D of total, median and worst rotation error,
-median translation error. Run by hand (minutes per input); not part of CI.
+Printed per input, method and reference: wall seconds, triplets 3D of total, median and worst
+rotation error, median translation error. 7-Scenes is scored against its own ground truth and, where
+the shared data has it, against the colour camera's SfM pseudo ground truth (``groundtruth_sfm.txt``,
+scripts/import_7scenes_pgt.py; docs/colmap.md says why it is the better reference). Run by hand
+(minutes per input); not part of CI.
 
 Measured (this 2-core machine, quiet, query stride 5, commit after e50e1ba):
 
@@ -24,8 +27,18 @@ Measured (this 2-core machine, quiet, query stride 5, commit after e50e1ba):
     tum_fr1_rpy     traceforge colmap    21.9 s  3D  0 of 33  (2D, each with its reason)
     tum_fr1_rpy     pycolmap default    230.9 s  3D 32 of 33  rotation 2.03 deg (worst 8.11)  translation 41.0 %
 
-pycolmap registers nearly every frame, but its windows are several degrees off where ours are 3D or
-honestly 2D; it also takes 9-10x as long.
+Again after 3ec534a (a moving cluster per query grid), redkitchen only, on a machine busy with other
+work (so only the ratio of the times means anything; pycolmap's incremental mapper this time made a
+far better model than in the run above):
+
+    redkitchen_tum  traceforge colmap   179.0 s  3D 26 of 27  rotation 0.32 deg (worst 2.70)  translation 6.5 %  [groundtruth.txt]
+    redkitchen_tum  traceforge colmap   179.0 s  3D 26 of 27  rotation 0.17 deg (worst 0.83)  translation 2.6 %  [groundtruth_sfm.txt]
+    redkitchen_tum  pycolmap default    668.6 s  3D 27 of 27  rotation 0.44 deg (worst 2.56)  translation 7.0 %  [groundtruth.txt]
+    redkitchen_tum  pycolmap default    668.6 s  3D 27 of 27  rotation 0.08 deg (worst 0.33)  translation 1.1 %  [groundtruth_sfm.txt]
+
+pycolmap registers nearly every frame and takes 3.7-9x as long. Against the SfM pseudo ground truth
+(itself a COLMAP reconstruction, from thousands of images) its good run is more accurate than ours on
+redkitchen; on fr1_rpy's fast turns its windows are degrees off where ours are honestly 2D.
 """
 
 from __future__ import annotations
@@ -51,6 +64,7 @@ from traceforge.pipeline import process_input  # noqa: E402
 
 DATA = REPO.parent / "shared" / "data" / "real"
 GT = {"redkitchen_tum": "groundtruth.txt", "tum_fr1_rpy": "groundtruth_per_frame_corrected.txt"}
+SFM_GT = "groundtruth_sfm.txt"
 
 
 def prepare(name: str, tmp: Path) -> tuple[Path, np.ndarray | None]:
@@ -62,14 +76,24 @@ def prepare(name: str, tmp: Path) -> tuple[Path, np.ndarray | None]:
     return folder, None
 
 
-def ours(folder: Path, out: Path, stride: int, gt_file: Path, E) -> tuple[float, list[TripletScore]]:
+def references(name: str, E) -> list[tuple[str, Path, np.ndarray | None]]:
+    """(label, pose file, colour camera in its camera) to score against: the recording's ground truth,
+    and for 7-Scenes also the colour camera's SfM pseudo ground truth where the shared data has it
+    (``groundtruth_sfm.txt``, scripts/import_7scenes_pgt.py; docs/colmap.md)."""
+    refs = [(GT[name], DATA / name / GT[name], E)]
+    if (DATA / name / SFM_GT).is_file():
+        refs.append((SFM_GT, DATA / name / SFM_GT, None))
+    return refs
+
+
+def ours(folder: Path, out: Path, stride: int) -> float:
     cfg = Config()
     cfg.pose, cfg.chunk.method, cfg.chunk.query_stride = "colmap", "fixed", stride
     t0 = time.perf_counter()
     m = process_input(folder, out, "v", cfg)
     if m["status"] != "done":
         raise RuntimeError(f"{folder}: {m.get('error')}")
-    return time.perf_counter() - t0, score_triplets(out / "v", gt_file, None, E)
+    return time.perf_counter() - t0
 
 
 def pycolmap_default(folder: Path, work: Path) -> tuple[float, dict[int, np.ndarray]]:
@@ -143,7 +167,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--query-stride", type=int, default=5)
     args = ap.parse_args(argv)
     min_good = Config().camera.min_good_frames
-    rows = []
     with tempfile.TemporaryDirectory(prefix="tf-bench-colmap-real-") as d:
         tmp = Path(d)
         for name in args.inputs:
@@ -151,14 +174,16 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{name}: skipped ({DATA / name} is absent)")
                 continue
             folder, E = prepare(name, tmp)
-            gt_file = DATA / name / GT[name]
-            wall, mine = ours(folder, tmp / f"out-{name}", args.query_stride, gt_file, E)
-            rows.append(line(name, "traceforge colmap", wall, mine))
-            print(rows[-1], flush=True)
+            refs = references(name, E)
+            wall = ours(folder, tmp / f"out-{name}", args.query_stride)
+            mine = {label: score_triplets(tmp / f"out-{name}" / "v", f, None, e) for label, f, e in refs}
+            for label, *_ in refs:
+                print(line(name, "traceforge colmap", wall, mine[label]) + f"  [{label}]", flush=True)
             wall_b, poses = pycolmap_default(folder, tmp / f"colmap-{name}")
-            base = score_windows(mine, poses, gt_file, E, min_good)
-            rows.append(line(name, "pycolmap default", wall_b, base) + f"  ({len(poses)} frames registered)")
-            print(rows[-1], flush=True)
+            for label, f, e in refs:
+                base = score_windows(mine[label], poses, f, e, min_good)
+                print(line(name, "pycolmap default", wall_b, base) + f"  ({len(poses)} frames registered)  [{label}]",
+                      flush=True)
     return 0
 
 
