@@ -29,7 +29,9 @@ class State:
         self.last_seen = np.zeros(N, np.int64)  # each point's last visible frame (its query frame at first)
         self.cand = np.zeros((N, 0), np.int64)  # (N, M) each point's nearest in its own grid, nearest first
         self.cand_d = np.zeros((N, 0))  # (N, M) their distances in the reference frame, pixels
-        self._grid = np.zeros(N, np.int64)  # each point's grid (query frame)
+        # (N, n - 1) int32 every other point of its grid, nearest first (the point itself pads a smaller
+        # grid's rows): where the first M do not hold enough allowed ones (State.nearest)
+        self._order = np.zeros((N, 0), np.int32)
         self._q = np.zeros((N, 2))  # each point's position in its reference frame
 
     def pinned(self, t: int, at_least: float) -> np.ndarray:
@@ -43,9 +45,11 @@ class State:
         (:meth:`nearest`; a partial sort of every point against every other, every frame, was a fifth
         of the time with many grids)."""
         N = len(qt)
-        M = min(NEAR_FIRST, max(0, max((int((qt == r).sum()) for r in np.unique(qt)), default=1) - 1))
+        full = max(0, max((int((qt == r).sum()) for r in np.unique(qt)), default=1) - 1)
+        M = min(NEAR_FIRST, full)
         self.cand = np.repeat(np.arange(N)[:, None], M, 1)
         self.cand_d = np.full((N, M), np.inf)
+        self._order = np.repeat(np.arange(N, dtype=np.int32)[:, None], full, 1)
         for r in np.unique(qt):
             idx = np.flatnonzero(qt == r)
             x = q[idx].astype(np.float64)
@@ -59,7 +63,8 @@ class State:
             d = np.take_along_axis(D, order, 1)
             m = min(M, order.shape[1])
             self.cand[idx, :m], self.cand_d[idx, :m] = idx[order[:, :m]], d[:, :m]
-            self._grid[idx], self._q[idx] = r, x
+            self._order[idx, :order.shape[1]] = idx[order]
+            self._q[idx] = x
 
     def nearest(self, rows: np.ndarray, allowed: np.ndarray, label: np.ndarray, k: int
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -80,22 +85,18 @@ class State:
             e = np.flatnonzero(enough)
             ids[e], dist[e], valid[e] = (np.take_along_axis(c[e], col, 1),
                                          np.take_along_axis(self.cand_d[rows[e]], col, 1), True)
-        few = np.flatnonzero(~enough)  # too few within the first M: rank the qualifying ones directly
-        key = self._grid[rows[few]] * (int(label.max(initial=0)) + 1) + label[rows[few]]
-        for g in np.unique(key):
-            j = few[key == g]
-            src = np.flatnonzero(allowed & (self._grid == self._grid[rows[j[0]]]) & (label == label[rows[j[0]]]))
-            if not len(src):
-                continue
-            # The same distances and the same tie-break (the later grid point first) as the sorted lists.
-            d = np.linalg.norm(self._q[src][None] - self._q[rows[j]][:, None], axis=-1)
-            d[src[None] == rows[j][:, None]] = np.inf
-            order = np.lexsort((np.broadcast_to(-src, d.shape), d), axis=1)[:, :k]
-            n = order.shape[1]
-            d_k = np.take_along_axis(d, order, 1)
-            v = np.isfinite(d_k)
-            ids[j, :n] = np.where(v, src[order], ids[j, :n])
-            dist[j, :n], valid[j, :n] = d_k, v
+        few = np.flatnonzero(~enough)  # too few within the first M: the first k qualifying of the whole grid
+        if k and len(few):
+            r = rows[few]
+            c = self._order[r]
+            hit = allowed[c] & (label[c] == label[r][:, None]) & (c != r[:, None])
+            rank = np.cumsum(hit, 1) - 1
+            i, col = np.nonzero(hit & (rank < k))
+            j = c[i, col]
+            # The distances as the sorted lists have them (the same arithmetic on the same places).
+            ids[few[i], rank[i, col]] = j
+            dist[few[i], rank[i, col]] = np.linalg.norm(self._q[j] - self._q[r[i]], axis=-1)
+            valid[few[i], rank[i, col]] = True
         return ids, dist, valid
 
 
