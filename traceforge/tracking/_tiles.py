@@ -20,6 +20,10 @@ import cv2
 import numpy as np
 
 MAX_ROWS = 32766  # cv2.remap's limit on a map's rows (SHRT_MAX - 1)
+# Padding on a band's last row worth a cv2.remap call of its own to leave it out, pixels (a call's
+# fixed cost is about that many pixels' sampling). An LK mosaic is 14-33 tiles wide and a live
+# grid has a few dozen points to align, so half of its tiles were padding (03_blocks.mp4).
+SKIP_PX = 1024
 
 
 def _square(n: int) -> int:
@@ -29,12 +33,13 @@ def _square(n: int) -> int:
 @dataclass(frozen=True)
 class Layout:
     """Where each of N points' tiles lies in a mosaic of ``rows`` x ``cols`` tiles: ``slot`` (N,) its
-    tile (row-major), the groups' bands ``bands`` ((group, first row, end row), in group order)."""
+    tile (row-major), the groups' bands ``bands`` ((group, first row, end row, tiles), in group
+    order: a band's tiles fill its rows but the last)."""
 
     slot: np.ndarray
     rows: int
     cols: int
-    bands: tuple[tuple[int, int, int], ...]
+    bands: tuple[tuple[int, int, int, int], ...]
 
     @classmethod
     def of(cls, gid: np.ndarray | None, n: int, cols: int | None = None) -> "Layout":
@@ -43,7 +48,7 @@ class Layout:
         if gid is None or n == 0:
             cols = cols or _square(n)
             rows = -(-n // cols)
-            return cls(np.arange(n), rows, cols, ((0, 0, rows),) if n else ())
+            return cls(np.arange(n), rows, cols, ((0, 0, rows, n),) if n else ())
         gid = np.asarray(gid)
         order = np.argsort(gid, kind="stable")
         groups, start, count = np.unique(gid[order], return_index=True, return_counts=True)
@@ -53,7 +58,7 @@ class Layout:
         slot = np.empty(n, np.int64)
         rank = np.arange(n) - np.repeat(start, count)  # each point's place within its group
         slot[order] = np.repeat(first, count) * cols + rank
-        bands = tuple((int(g), int(a), int(a + r)) for g, a, r in zip(groups, first, grows))
+        bands = tuple((int(g), int(a), int(a + r), int(m)) for g, a, r, m in zip(groups, first, grows, count))
         return cls(slot, int(grows.sum()), cols, bands)
 
     def spread(self, v: np.ndarray) -> np.ndarray:
@@ -85,17 +90,37 @@ def maps(layout: Layout, centres: np.ndarray, r: int, A: np.ndarray | None, extr
             np.ascontiguousarray(my).reshape(rows * s, cols * s))
 
 
+def _runs(layout: Layout, s: int, one: bool) -> list[tuple[int | None, int, int, int]]:
+    """``(group, first row, end row, tiles a row)`` runs of a mosaic of S = ``s`` pixel tiles to
+    sample: each band's rows, with its last row's padding left out where that is at least
+    :data:`SKIP_PX`; from ``one`` image, the runs of whole rows joined."""
+    out: list = []
+    for g, a, b, n in layout.bands:
+        g = None if one else g
+        tail = n - (b - 1 - a) * layout.cols  # tiles on the band's last row
+        parts = [(g, a, b, layout.cols)]
+        if (layout.cols - tail) * s * s >= SKIP_PX:
+            parts = [(g, a, b - 1, layout.cols)] * (b - 1 > a) + [(g, b - 1, b, tail)]
+        for part in parts:
+            if out and one and out[-1][3] == part[3] == layout.cols and out[-1][2] == part[1]:
+                out[-1] = (None, out[-1][1], part[2], layout.cols)
+            else:
+                out.append(part)
+    return out
+
+
 def remap(imgs: np.ndarray | Mapping[int, np.ndarray], layout: Layout, mx: np.ndarray, my: np.ndarray
           ) -> np.ndarray:
     """The mosaic (rows S, cols S) sampled with maps ``mx``, ``my`` (bilinear, border replicated):
-    from one image, or band by band from ``imgs[group]`` (one image a group, by group id)."""
+    from one image, or band by band from ``imgs[group]`` (one image a group, by group id). Padding
+    tiles are zeros or sampled (:data:`SKIP_PX`): no tile's pixels depend on another's."""
     s = mx.shape[0] // max(layout.rows, 1)
     one = isinstance(imgs, np.ndarray)
-    out = np.empty(mx.shape, imgs.dtype if one else imgs[layout.bands[0][0]].dtype if layout.bands else np.uint8)
+    out = np.zeros(mx.shape, imgs.dtype if one else imgs[layout.bands[0][0]].dtype if layout.bands else np.uint8)
     step = max(1, MAX_ROWS // s)  # tile rows a call: cv2.remap takes maps of fewer than 32767 rows
-    for g, a, b in ((None, 0, layout.rows),) if one else layout.bands:
+    for g, a, b, w in _runs(layout, s, one):
         for i in range(a, b, step):
-            band = slice(i * s, min(b, i + step) * s)
+            band = (slice(i * s, min(b, i + step) * s), slice(0, w * s))
             cv2.remap(imgs if one else imgs[g], mx[band], my[band], cv2.INTER_LINEAR, dst=out[band],
                       borderMode=cv2.BORDER_REPLICATE)
     return out
