@@ -43,14 +43,27 @@ REGION_STEPS = 1.5  # points hang together within this many grid steps (:func:`_
 AT_REST_PX = 0.1
 
 
+def _at_identity(H: np.ndarray, x: np.ndarray) -> bool:
+    """Whether H is the identity (a camera at rest, :func:`_at_rest`) and the points x finite: then
+    the products below are exact (x * 1 + y * 0 + 1 * 0, divided by 1) and their results known."""
+    return bool((H == _EYE).all() and np.isfinite(x).all())
+
+
+_EYE = np.eye(3)
+
+
 def apply(H: np.ndarray, x: np.ndarray) -> np.ndarray:
     """Points x (n, 2) through homography (or affine map) H -> (n, 2) float32."""
+    if _at_identity(H, x):  # + 0.0: the sum's zero sign, as the product gives it
+        return (np.asarray(x, np.float64) + 0.0).astype(np.float32)
     p = np.concatenate([x, np.ones((len(x), 1))], 1) @ H.T
     return (p[:, :2] / p[:, 2:]).astype(np.float32)
 
 
 def jacobian(H: np.ndarray, x: np.ndarray) -> np.ndarray:
     """(n, 2, 2) derivative of the homography at points x: the local affine change of a patch."""
+    if _at_identity(H, x):
+        return np.tile(np.eye(2, dtype=np.float32), (len(x), 1, 1))
     p = np.concatenate([x, np.ones((len(x), 1))], 1) @ H.T
     w = p[:, 2, None, None]
     J = H[None, :2, :2] / w - (p[:, :2, None] / w) * H[None, 2:3, :2] / w

@@ -73,18 +73,20 @@ def follow_looks(fs, t: int, r: int, idx: np.ndarray, q: np.ndarray, st: State, 
     lay.label[idx[move]] = labs[best[move]]
 
 
-def exact_grids(st: State, t: int, qt: np.ndarray, q: np.ndarray, labels: np.ndarray, pinned: np.ndarray
-                ) -> set[int]:
+def exact_grids(st: State, t: int, q: np.ndarray, labels: np.ndarray, pinned: np.ndarray) -> set[int]:
     """The grids (query frames) whose static layer's map is exact in frame t: fitted, and its
     ``pinned`` ((N,) bool) points' median residual under :data:`EXACT_PX` (at least 8 of them)."""
     out = set()
-    for r in np.unique(qt[qt < t]):
-        lay = st.layers[int(r)]
+    sel = pinned & (labels == 0)
+    for r in (r for r in st.grids if r < t):
+        lay = st.layers[r]
         H = lay.now.get(0)
-        src = np.flatnonzero(pinned & (qt == r) & (labels == 0))
-        if H is not None and len(src) >= 8 and \
-                np.median(np.linalg.norm(st.P[t, src] - lay.place(0, H, q, src), axis=1)) < EXACT_PX:
-            out.add(int(r))
+        if H is None:
+            continue
+        idx = st.grids[r]
+        src = idx[sel[idx]]
+        if len(src) >= 8 and np.median(np.linalg.norm(st.P[t, src] - lay.place(0, H, q, src), axis=1)) < EXACT_PX:
+            out.add(r)
     return out
 
 

@@ -36,13 +36,28 @@ def affine_fit(x0: np.ndarray, x1: np.ndarray, w: np.ndarray, ridge: float) -> t
     return sol[:, 2, :], np.transpose(sol[:, :2, :], (0, 2, 1))
 
 
+def _medians(v: np.ndarray, g: np.ndarray, n: int) -> np.ndarray:
+    """(n,) the median of the values ``v`` (m,) of each group ``g`` (m,: 0 .. n - 1), as
+    ``np.median`` gives it (the middle one, or the mean of the two middle ones), NaN for an empty
+    group: one sort for every (grid, layer) group of a frame, not a call each."""
+    o = np.lexsort((v, g))
+    v = v[o]
+    lo = np.searchsorted(g[o], np.arange(n))
+    m = np.searchsorted(g[o], np.arange(n), side="right") - lo
+    out = np.full(n, np.nan)
+    has = m > 0
+    a, b = v[(lo + (m - 1) // 2)[has]], v[(lo + m // 2)[has]]
+    out[has] = np.where(m[has] % 2 == 1, a, (a + b) / 2)
+    return out
+
+
 def mesh_affine(c: TrackConfig, st: State, t: int, act: np.ndarray, qt, q) -> None:
     """Replace the chained affine maps by a fit, from the reference to frame t, to the nearest
     pinned points of the same reference frame and motion layer: chaining flow Jacobians drifts,
     the mesh does not, and a point on a turning box takes its map from the box, not the floor.
     One batched fit for the points of every grid and layer."""
     pinned = st.pinned(t, c.pinned_conf)
-    lab = layer_labels(st, qt)
+    lab = layer_labels(st)
     rows = act[np.all(np.isfinite(st.P[t, act]), 1)]
     if not len(rows):
         return
@@ -62,10 +77,7 @@ def mesh_affine(c: TrackConfig, st: State, t: int, act: np.ndarray, qt, q) -> No
     if not len(rows):
         return
     near, dn, valid = st.nearest(rows, pinned, lab, c.model_neighbours)  # a point does not explain itself
-    med = np.zeros(len(groups))
-    for g in np.unique(inv):
-        on = inv == g
-        med[g] = np.median(dn[on][valid[on]])
+    med = _medians(dn[valid], np.broadcast_to(inv[:, None], dn.shape)[valid], len(groups))
     x0 = q[near] - q[rows][:, None]
     x1 = st.P[t, near] - st.P[t, rows][:, None]
     w = np.where(valid, 1.0 / (dn + med[inv][:, None] + 1e-3), 0.0)
@@ -101,7 +113,8 @@ def motion_model(c: TrackConfig, gone: np.ndarray, st: State, t: int, qt: np.nda
             fitted[rows] = 2 if int(lab) in lay.strong else int(int(lab) in lay.now)
             x = q[gone[rows]].astype(np.float64)
             pred[rows], M[rows] = lay.place(int(lab), H, q, gone[rows]), _layers.jacobian(H, x)
-            src = np.flatnonzero(pinned & (qt == r) & (labels == lab))
+            mine = st.grids[int(r)]
+            src = mine[pinned[mine] & (labels[mine] == lab)]
             if not len(src):
                 continue
             k = min(c.model_neighbours, len(src))  # ``gone`` are not pinned, so all k are valid

@@ -33,6 +33,9 @@ class State:
         # grid's rows): where the first M do not hold enough allowed ones (State.nearest)
         self._order = np.zeros((N, 0), np.int32)
         self._q = np.zeros((N, 2))  # each point's position in its reference frame
+        # Each grid's points (indices, ascending) by query frame, in query frame order: a grid's
+        # loop picks them, not a mask of all N points (about 20 grids of 400 on a long chunk).
+        self.grids: dict[int, np.ndarray] = {}
 
     def pinned(self, t: int, at_least: float) -> np.ndarray:
         """(N,) the points visible in frame t and held there by their own texture (``conf`` at
@@ -64,7 +67,7 @@ class State:
             m = min(M, order.shape[1])
             self.cand[idx, :m], self.cand_d[idx, :m] = idx[order[:, :m]], d[:, :m]
             self._order[idx, :order.shape[1]] = idx[order]
-            self._q[idx] = x
+            self._q[idx], self.grids[int(r)] = x, idx
 
     def nearest(self, rows: np.ndarray, allowed: np.ndarray, label: np.ndarray, k: int
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -100,10 +103,9 @@ class State:
         return ids, dist, valid
 
 
-def layer_labels(st: "State", qt: np.ndarray) -> np.ndarray:
+def layer_labels(st: "State") -> np.ndarray:
     """Every point's motion-layer label (N,) in its own grid's layers."""
-    out = np.empty(len(qt), np.int64)
-    for r in np.unique(qt):
-        on = qt == r
-        out[on] = st.layers[int(r)].label[on]
+    out = np.empty(len(st.last_seen), np.int64)
+    for r, idx in st.grids.items():
+        out[idx] = st.layers[r].label[idx]
     return out

@@ -175,8 +175,8 @@ class FlowLKTracker:
         # 0.90 -> 0.898 (a box carried behind a still occluder stopped with it).
         pinned = st.pinned(t - 1, c.pinned_conf)
         if not pinned[cand].all():
-            labels = layer_labels(st, qt)
-            exact = _looks.exact_grids(st, t - 1, qt, q, labels, pinned)
+            labels = layer_labels(st)
+            exact = _looks.exact_grids(st, t - 1, q, labels, pinned)
             still_layer = np.isin(qt[cand], list(exact)) & (labels[cand] == 0) & ~st.moving[cand]
             cand = cand[pinned[cand] | still_layer]
         p = st.P[t - 1, cand]
@@ -236,7 +236,7 @@ class FlowLKTracker:
         # Measured and dropped: a local affine model of the nearest pinned points as a second
         # hypothesis (verified by its match score) let false matches pin on fr1_rpy (delta_avg 0.64
         # against 0.70), and the flow alone for carried points drifts (0.61).
-        labels = layer_labels(st, qt)  # final for this frame: the model and the re-find share them
+        labels = layer_labels(st)  # final for this frame: the model and the re-find share them
         m_pred, A_m, fitted = _mesh.motion_model(c, k, st, t, qt, q, labels)
         m2 = self._align(fs, t, k, qt, q, A_m, m_pred, c.refind_px, 1)
         has_m = np.all(np.isfinite(m_pred), 1)
@@ -249,7 +249,7 @@ class FlowLKTracker:
         use_flow = (~has_m | ((fitted < 2) & was)) & np.all(np.isfinite(fp), 1)
         pos = np.where(pin2[:, None], m2.pos, np.where(use_flow[:, None], fp, m_pred))
         A_new = np.where(use_flow[:, None, None], A_f[rest], A_m)
-        exact = _looks.exact_grids(st, t, qt, q, labels, st.pinned(t, c.pinned_conf))
+        exact = _looks.exact_grids(st, t, q, labels, st.pinned(t, c.pinned_conf))
         _looks.hold_still(fs, t, k, qt, q, st, labels, pos, ~pin2 & ~use_flow, A_m, exact, c.half_window)
         m = _patch.pick(m1, rest, m2, ~use_flow)
         # Only hidden points are searched for: one that was in view a frame ago and did not pin is
@@ -315,9 +315,9 @@ class FlowLKTracker:
         """Every point's layer label and whether it is held in frame t by its own texture or by its
         grid's exact static map (:func:`._looks.exact_grids`): what a derived point's source needs
         (:mod:`._share`)."""
-        labels = layer_labels(st, qt)
+        labels = layer_labels(st)
         pinned = st.pinned(t, self.cfg.pinned_conf)
-        exact = _looks.exact_grids(st, t, qt, q, labels, pinned)
+        exact = _looks.exact_grids(st, t, q, labels, pinned)
         return labels, pinned | (np.isin(qt, list(exact)) & st.vis[t])
 
     def _may_come_back(self, st: State, t: int, idx: np.ndarray, qt: np.ndarray, labels: np.ndarray,
