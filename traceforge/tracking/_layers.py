@@ -43,6 +43,25 @@ REGION_STEPS = 1.5  # points hang together within this many grid steps (:func:`_
 AT_REST_PX = 0.1
 
 
+def median(v: np.ndarray, axis: int = 0):
+    """``np.median`` of float values ``v`` along ``axis``, the same values bit for bit (the middle
+    one, or the mean of the two middle ones in their own precision, a zero's sign as its sum gives
+    it; NaN where the values hold one) without its fixed cost: about 80 us a call, and the layers,
+    the exact-map test and the motion model take medians per grid and frame (thousands a chunk)."""
+    v = np.asarray(v)
+    n = v.shape[axis]
+    if n == 0:
+        return np.median(v, axis=axis)
+    part = np.partition(v, sorted({(n - 1) // 2, n // 2, n - 1}), axis=axis)
+    lo = np.take(part, (n - 1) // 2, axis=axis) + 0.0
+    m = lo if n % 2 else (lo + np.take(part, n // 2, axis=axis)) / 2
+    nan = np.isnan(np.take(part, n - 1, axis=axis))
+    if np.ndim(m) == 0:
+        return v.dtype.type(np.nan) if nan else m
+    m[nan] = np.nan
+    return m
+
+
 def _at_identity(H: np.ndarray, x: np.ndarray) -> bool:
     """Whether H is the identity (a camera at rest, :func:`_at_rest`) and the points x finite: then
     the products below are exact (x * 1 + y * 0 + 1 * 0, divided by 1) and their results known."""
@@ -81,8 +100,8 @@ def _at_rest(H: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """The identity where it explains the static layer's inliers ``x`` -> ``y`` (n, 2) about as well
     as their homography ``H`` (a camera at rest): the homography's eight parameters fitted to noise
     and a few mislabelled points bend it by a pixel near the frame's edges."""
-    r_h = np.median(np.linalg.norm(apply(H, x.astype(np.float64)) - y, axis=1))
-    r_i = np.median(np.linalg.norm(x - y, axis=1))
+    r_h = median(np.linalg.norm(apply(H, x.astype(np.float64)) - y, axis=1))
+    r_i = median(np.linalg.norm(x - y, axis=1))
     return np.eye(3) if r_i <= r_h + AT_REST_PX else H
 
 

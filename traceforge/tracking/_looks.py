@@ -85,7 +85,7 @@ def exact_grids(st: State, t: int, q: np.ndarray, labels: np.ndarray, pinned: np
             continue
         idx = st.grids[r]
         src = idx[sel[idx]]
-        if len(src) >= 8 and np.median(np.linalg.norm(st.P[t, src] - lay.place(0, H, q, src), axis=1)) < EXACT_PX:
+        if len(src) >= 8 and _layers.median(np.linalg.norm(st.P[t, src] - lay.place(0, H, q, src), axis=1)) < EXACT_PX:
             out.add(r)
     return out
 

@@ -123,7 +123,7 @@ def motion_model(c: TrackConfig, gone: np.ndarray, st: State, t: int, qt: np.nda
             rn = st.P[t, near] - lay.place(int(lab), H, q, near.ravel()).reshape(near.shape + (2,))  # (n, k, 2)
             # A neighbour mislabelled for a frame (it just started moving) disagrees with the rest:
             # down-weight residuals far from the neighbourhood's median.
-            dev = np.linalg.norm(rn - np.median(rn, axis=1, keepdims=True), axis=-1)
+            dev = np.linalg.norm(rn - _layers.median(rn, axis=1)[:, None], axis=-1)
             w = w / (1.0 + (dev / c.model_outlier_px) ** 2)
             if int(lab) > 0 and k >= 3:
                 # An object's affine map misplaces a face it was not fitted to (a turning box's
