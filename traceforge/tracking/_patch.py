@@ -367,13 +367,20 @@ def search(ref_blurs: Mapping[int, np.ndarray], gid: np.ndarray, q: np.ndarray, 
     s = 2 * k + 1
     tmpl = _tiles.remap(ref_blurs, lay, np.ascontiguousarray(laid[..., 0].reshape(-1, s)),
                         np.ascontiguousarray(laid[..., 1].reshape(-1, s))).reshape(n, s, s)[lay.slot]
-    flat = tmpl.reshape(n, -1).std(axis=1) < 1e-3
-    for i in np.flatnonzero(~flat):
-        r = cv2.matchTemplate(tiles[i], tmpl[i], cv2.TM_CCOEFF_NORMED)
-        _, b, _, (x, y) = cv2.minMaxLoc(r)
-        r[max(0, y - exclude):y + exclude + 1, max(0, x - exclude):x + exclude + 1] = -1.0
-        best[i], margin[i] = b, b - r.max()
-        pos[i] = pred[i] + (np.array([x, y], np.float32) - (m - k)) * step
+    run = np.flatnonzero(~(tmpl.reshape(n, -1).std(axis=1) < 1e-3))  # a flat template matches nowhere
+    if not len(run):
+        return pos, best, margin
+    r = np.stack([cv2.matchTemplate(tiles[i], tmpl[i], cv2.TM_CCOEFF_NORMED) for i in run])
+    # Each point's best place (the first maximum in row-major order, as cv2.minMaxLoc finds it) and
+    # the best score more than ``exclude`` samples away from it, for all points at once.
+    h, w = r.shape[1:]
+    at = r.reshape(len(run), -1).argmax(1)
+    y, x = at // w, at % w
+    b = r.reshape(len(run), -1)[np.arange(len(run)), at]
+    near = (np.abs(np.arange(h)[None, :, None] - y[:, None, None]) <= exclude) & \
+        (np.abs(np.arange(w)[None, None, :] - x[:, None, None]) <= exclude)
+    best[run], margin[run] = b, b - np.where(near, np.float32(-1.0), r).reshape(len(run), -1).max(1)
+    pos[run] = pred[run] + (np.stack([x, y], -1).astype(np.float32) - (m - k)) * step
     return pos, best, margin
 
 

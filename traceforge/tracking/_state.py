@@ -53,17 +53,21 @@ class State:
         self.cand = np.repeat(np.arange(N)[:, None], M, 1)
         self.cand_d = np.full((N, M), np.inf)
         self._order = np.repeat(np.arange(N, dtype=np.int32)[:, None], full, 1)
+        x_last = None
         for r in np.unique(qt):
             idx = np.flatnonzero(qt == r)
             x = q[idx].astype(np.float64)
-            D = np.linalg.norm(x[None] - x[:, None], axis=-1)
-            np.fill_diagonal(D, np.inf)
-            # Nearest first; among equally near ones (the grid is regular) the later one in the grid.
-            # Any tie-break is arbitrary and the figures move with it: their spread over random ones
-            # is in the tracking tests' comments.
-            later = np.broadcast_to(-np.arange(len(D)), D.shape)
-            order = np.lexsort((later, D), axis=1)[:, :-1]  # self (inf) last, dropped
-            d = np.take_along_axis(D, order, 1)
+            # The pipeline lays the same grid at every query frame: its order is sorted once.
+            if x_last is None or not np.array_equal(x, x_last):
+                D = np.linalg.norm(x[None] - x[:, None], axis=-1)
+                np.fill_diagonal(D, np.inf)
+                # Nearest first; among equally near ones (the grid is regular) the later one in the
+                # grid. Any tie-break is arbitrary and the figures move with it: their spread over
+                # random ones is in the tracking tests' comments.
+                later = np.broadcast_to(-np.arange(len(D)), D.shape)
+                order = np.lexsort((later, D), axis=1)[:, :-1]  # self (inf) last, dropped
+                d = np.take_along_axis(D, order, 1)
+                x_last = x
             m = min(M, order.shape[1])
             self.cand[idx, :m], self.cand_d[idx, :m] = idx[order[:, :m]], d[:, :m]
             self._order[idx, :order.shape[1]] = idx[order]

@@ -51,14 +51,17 @@ class Layout:
             return cls(np.arange(n), rows, cols, ((0, 0, rows, n),) if n else ())
         gid = np.asarray(gid)
         order = np.argsort(gid, kind="stable")
-        groups, start, count = np.unique(gid[order], return_index=True, return_counts=True)
+        g = gid[order]
+        # np.unique of the sorted ids, without its fixed cost (a layout is made a few dozen times a frame)
+        start = np.flatnonzero(np.concatenate([[True], g[1:] != g[:-1]]))
+        groups, count = g[start], np.diff(np.append(start, len(g)))
         cols = cols or _square(int(np.ceil(n / len(groups))))
         grows = -(-count // cols)
         first = np.concatenate([[0], np.cumsum(grows)[:-1]])
         slot = np.empty(n, np.int64)
         rank = np.arange(n) - np.repeat(start, count)  # each point's place within its group
         slot[order] = np.repeat(first, count) * cols + rank
-        bands = tuple((int(g), int(a), int(a + r), int(m)) for g, a, r, m in zip(groups, first, grows, count))
+        bands = tuple(zip(groups.tolist(), first.tolist(), (first + grows).tolist(), count.tolist()))
         return cls(slot, int(grows.sum()), cols, bands)
 
     def spread(self, v: np.ndarray) -> np.ndarray:

@@ -205,10 +205,12 @@ class FlowLKTracker:
         st.P[t, act[pin1]], st.A[act[pin1]] = m1.pos[pin1], A_f[pin1]
         st.vis[t, act[pin1]], st.conf[t, act[pin1]] = True, np.clip(m1.score[pin1], 0, 1)
         self._share.fill(st, t, qt)  # derived points whose source pinned count in their layers' fits
-        dp = np.union1d(np.flatnonzero(self._share.on & (qt < t) & st.pinned(t, c.pinned_conf)),
-                        kept[st.pinned(t, c.pinned_conf)[kept]])
+        pinned = st.pinned(t, c.pinned_conf)
+        # The points each grid's layers are fitted to (sorted): pinned, held, or derived from a pinned one.
+        fits = np.union1d(np.flatnonzero(self._share.on & (qt < t) & pinned),
+                          np.concatenate([act[pin1], kept[pinned[kept]]]))
         for r in np.unique(qt[np.concatenate([act, kept])]):
-            on = np.union1d(act[pin1 & (qt[act] == r)], dp[qt[dp] == r])
+            on = fits[qt[fits] == r]
             lay = st.layers[r]
             lay.fit(t, q, st.P[t], on)
             _planes.follow(lay, fs, int(r), t, q, qt == r)
