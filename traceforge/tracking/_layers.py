@@ -62,6 +62,22 @@ def median(v: np.ndarray, axis: int = 0):
     return m
 
 
+def medians(v: np.ndarray, g: np.ndarray, n: int) -> np.ndarray:
+    """(n,) :func:`median` of the values ``v`` (m,) of each group ``g`` (m,: 0 .. n - 1), in their
+    dtype, NaN for an empty group: one sort for the groups (grids, layers) of a frame, not a call each."""
+    o = np.lexsort((v, g))
+    v, g = v[o], g[o]
+    lo = np.searchsorted(g, np.arange(n))
+    m = np.searchsorted(g, np.arange(n), side="right") - lo
+    out = np.full(n, np.nan, v.dtype)
+    has = m > 0
+    lo, m = lo[has], m[has]
+    a = v[lo + (m - 1) // 2] + 0.0
+    mid = np.where(m % 2 == 1, a, (a + v[lo + m // 2]) / 2)
+    out[has] = np.where(np.isnan(v[lo + m - 1]), np.nan, mid)  # NaNs sort last
+    return out
+
+
 def _at_identity(H: np.ndarray, x: np.ndarray) -> bool:
     """Whether H is the identity (a camera at rest, :func:`_at_rest`) and the points x finite: then
     the products below are exact (x * 1 + y * 0 + 1 * 0, divided by 1) and their results known."""

@@ -76,18 +76,21 @@ def follow_looks(fs, t: int, r: int, idx: np.ndarray, q: np.ndarray, st: State, 
 def exact_grids(st: State, t: int, q: np.ndarray, labels: np.ndarray, pinned: np.ndarray) -> set[int]:
     """The grids (query frames) whose static layer's map is exact in frame t: fitted, and its
     ``pinned`` ((N,) bool) points' median residual under :data:`EXACT_PX` (at least 8 of them)."""
-    out = set()
     sel = pinned & (labels == 0)
+    grids, src, base = [], [], []  # the grids to test, their pinned static points, their maps' places
     for r in (r for r in st.grids if r < t):
-        lay = st.layers[r]
-        H = lay.now.get(0)
-        if H is None:
-            continue
-        idx = st.grids[r]
-        src = idx[sel[idx]]
-        if len(src) >= 8 and _layers.median(np.linalg.norm(st.P[t, src] - lay.place(0, H, q, src), axis=1)) < EXACT_PX:
-            out.add(r)
-    return out
+        H = st.layers[r].now.get(0)
+        mine = st.grids[r][sel[st.grids[r]]]
+        if H is not None and len(mine) >= 8:
+            grids.append(r)
+            src.append(mine)
+            base.append(st.layers[r].place(0, H, q, mine))
+    if not grids:
+        return set()
+    # The residuals' medians of every grid at once (row by row the same arithmetic).
+    res = np.linalg.norm(st.P[t, np.concatenate(src)] - np.concatenate(base), axis=1)
+    med = _layers.medians(res, np.repeat(np.arange(len(grids)), [len(x) for x in src]), len(grids))
+    return {r for r, m in zip(grids, med) if m < EXACT_PX}
 
 
 def hold_still(fs, t: int, k: np.ndarray, qt: np.ndarray, q: np.ndarray, st: State, labels: np.ndarray,

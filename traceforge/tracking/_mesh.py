@@ -36,21 +36,6 @@ def affine_fit(x0: np.ndarray, x1: np.ndarray, w: np.ndarray, ridge: float) -> t
     return sol[:, 2, :], np.transpose(sol[:, :2, :], (0, 2, 1))
 
 
-def _medians(v: np.ndarray, g: np.ndarray, n: int) -> np.ndarray:
-    """(n,) the median of the values ``v`` (m,) of each group ``g`` (m,: 0 .. n - 1), as
-    ``np.median`` gives it (the middle one, or the mean of the two middle ones), NaN for an empty
-    group: one sort for every (grid, layer) group of a frame, not a call each."""
-    o = np.lexsort((v, g))
-    v = v[o]
-    lo = np.searchsorted(g[o], np.arange(n))
-    m = np.searchsorted(g[o], np.arange(n), side="right") - lo
-    out = np.full(n, np.nan)
-    has = m > 0
-    a, b = v[(lo + (m - 1) // 2)[has]], v[(lo + m // 2)[has]]
-    out[has] = np.where(m[has] % 2 == 1, a, (a + b) / 2)
-    return out
-
-
 def mesh_affine(c: TrackConfig, st: State, t: int, act: np.ndarray, qt, q) -> None:
     """Replace the chained affine maps by a fit, from the reference to frame t, to the nearest
     pinned points of the same reference frame and motion layer: chaining flow Jacobians drifts,
@@ -77,7 +62,7 @@ def mesh_affine(c: TrackConfig, st: State, t: int, act: np.ndarray, qt, q) -> No
     if not len(rows):
         return
     near, dn, valid = st.nearest(rows, pinned, lab, c.model_neighbours)  # a point does not explain itself
-    med = _medians(dn[valid], np.broadcast_to(inv[:, None], dn.shape)[valid], len(groups))
+    med = _layers.medians(dn[valid], np.broadcast_to(inv[:, None], dn.shape)[valid], len(groups))
     x0 = q[near] - q[rows][:, None]
     x1 = st.P[t, near] - st.P[t, rows][:, None]
     w = np.where(valid, 1.0 / (dn + med[inv][:, None] + 1e-3), 0.0)
@@ -86,6 +71,14 @@ def mesh_affine(c: TrackConfig, st: State, t: int, act: np.ndarray, qt, q) -> No
         res = np.linalg.norm(np.einsum("nij,nkj->nki", m, x0) + b[:, None] - x1, axis=-1)
         w = w / (1.0 + (res / c.model_outlier_px) ** 2)
     st.A[rows] = m.astype(np.float32)
+
+
+def _robust(c: TrackConfig, w: np.ndarray, rn: np.ndarray) -> np.ndarray:
+    """Weights ``w`` (n, k) of neighbours' residuals ``rn`` (n, k, 2), lowered where a residual is far
+    from its neighbourhood's median: a neighbour mislabelled for a frame (it just started moving)
+    disagrees with the rest."""
+    dev = np.linalg.norm(rn - _layers.median(rn, axis=1)[:, None], axis=-1)
+    return w / (1.0 + (dev / c.model_outlier_px) ** 2)
 
 
 def motion_model(c: TrackConfig, gone: np.ndarray, st: State, t: int, qt: np.ndarray, q: np.ndarray,
@@ -103,6 +96,7 @@ def motion_model(c: TrackConfig, gone: np.ndarray, st: State, t: int, qt: np.nda
     # Every point's nearest pinned ones on its layer at once (a layer with fewer pinned points
     # than ``model_neighbours`` gives all of them: the first ``len(src)``, valid).
     near_all, d_all, _ = st.nearest(gone, pinned, labels, c.model_neighbours)
+    by_k: dict[int, list] = {}  # neighbour count -> [(rows, weights, residuals)] of the groups to average
     for r in np.unique(qt[gone]):
         lay = st.layers[r]
         for lab in np.unique(labels[gone[qt[gone] == r]]):
@@ -121,10 +115,6 @@ def motion_model(c: TrackConfig, gone: np.ndarray, st: State, t: int, qt: np.nda
             near, d = near_all[rows, :k], d_all[rows, :k]
             w = 1.0 / (d + c.model_reach_px) ** 2
             rn = st.P[t, near] - lay.place(int(lab), H, q, near.ravel()).reshape(near.shape + (2,))  # (n, k, 2)
-            # A neighbour mislabelled for a frame (it just started moving) disagrees with the rest:
-            # down-weight residuals far from the neighbourhood's median.
-            dev = np.linalg.norm(rn - _layers.median(rn, axis=1)[:, None], axis=-1)
-            w = w / (1.0 + (dev / c.model_outlier_px) ** 2)
             if int(lab) > 0 and k >= 3:
                 # An object's affine map misplaces a face it was not fitted to (a turning box's
                 # plain top, carried by its textured sides), and by a different amount along
@@ -134,10 +124,14 @@ def motion_model(c: TrackConfig, gone: np.ndarray, st: State, t: int, qt: np.nda
                 # static layer: fr1_rpy's fixed chunks at end 0.917 -> 0.884 (its parallax
                 # and rolling shutter are not affine over a neighbourhood).
                 x0 = (q[near] - q[gone[rows]][:, None]).astype(np.float64)
-                b, _ = affine_fit(x0, rn + x0, w, c.model_ridge)
+                b, _ = affine_fit(x0, rn + x0, _robust(c, w, rn), c.model_ridge)
                 pred[rows] += b.astype(np.float32)
-            else:
-                pred[rows] += np.einsum("nk,nki->ni", w, rn) / w.sum(1, keepdims=True)
+            else:  # the weighted mean residual, below for all such groups at once
+                by_k.setdefault(k, []).append((rows, w, rn))
+    # Row by row the same arithmetic as group by group (a few dozen groups a frame on a long chunk).
+    for rows, w, rn in (map(np.concatenate, zip(*parts)) for parts in by_k.values()):
+        w = _robust(c, w, rn)
+        pred[rows] += np.einsum("nk,nki->ni", w, rn) / w.sum(1, keepdims=True)
     return pred, M, fitted
 
 
