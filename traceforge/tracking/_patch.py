@@ -164,9 +164,12 @@ def align_refs(refs: Refs, q: np.ndarray, A: np.ndarray, cur: np.ndarray, cur_bl
     # At full resolution LK reads only the tile it aligns, so the scored templates are the centres
     # of its own mosaic; a pyramid level needs tiles with more context (_LKMosaic), built apart for
     # the points it aligns.
-    if levels == 0:
+    if levels == 0 and search > 0:
         lk = _LKMosaic(refs.grey, refs.gid, q, Ainv, (H, W), half, 0)
         lay, t_c = lk.layout, lk.centres(half)
+    elif levels == 0:  # scored only: the LK tiles' layout (the scores' sums follow it), not their context
+        lay = Layout.of(refs.gid, n, _LKMosaic.shape(W, half, 0)[2])
+        t_c = _tiles.mosaic(refs.grey, lay, q, half, Ainv)
     else:
         lay = Layout.of(refs.gid, n)
         t_c = _tiles.mosaic(refs.grey, lay, q, half, Ainv)
@@ -176,7 +179,7 @@ def align_refs(refs: Refs, q: np.ndarray, A: np.ndarray, cur: np.ndarray, cur_bl
         lk = _LKMosaic(refs.grey, refs.gid[run], q[run], Ainv[run], (H, W), half, levels)
         slots = lk.layout.slot
     else:
-        slots = lk.layout.slot[run]
+        slots = lay.slot[run]  # the LK mosaic's layout (none is built when nothing is aligned)
     pos = np.asarray(pred, np.float32).copy()
     ok = np.zeros(n, bool)
     if len(run):
@@ -207,16 +210,8 @@ class _LKMosaic:
                  size: tuple[int, int], half: int, levels: int):
         H, W = size
         k = 2 ** levels
-        # Context, pixels: the window plus a pixel for interpolation and one for the derivatives,
-        # doubled at each level plus the pyramid's smoothing. Above full resolution the radius is
-        # odd, so the coarse level reads each template between pixels (a 2x2 box filter): with
-        # whole-pixel centres fr1_rpy's fastest chunk [48, 96) was tracked 0.87 -> 0.78, delta_avg
-        # 0.714 -> 0.618.
-        r = k * (half + 2) + 2 * (k - 1)
-        if levels:
-            r += 1 - r % 2
-        self.half, self.levels, self.r, self.p = half, levels, r, 2 * r + k
-        self.cols = max(1, W // self.p)
+        r, self.p, self.cols = self.shape(W, half, levels)
+        self.half, self.levels, self.r = half, levels, r
         self.per = self.cols * max(1, H // self.p)  # tiles per frame-sized image
         self.size = size
         self.layout = Layout.of(gid, len(q), self.cols)
@@ -225,6 +220,20 @@ class _LKMosaic:
             self.tiles = _tiles.remap(imgs, self.layout, mx, my)
         else:
             self.tiles = np.zeros((0, self.cols * self.p), np.uint8)
+
+    @staticmethod
+    def shape(W: int, half: int, levels: int) -> tuple[int, int, int]:
+        """(tile radius, tile pitch, tiles a row) of the mosaic of a frame ``W`` pixels wide."""
+        k = 2 ** levels
+        # Context, pixels: the window plus a pixel for interpolation and one for the derivatives,
+        # doubled at each level plus the pyramid's smoothing. Above full resolution the radius is
+        # odd, so the coarse level reads each template between pixels (a 2x2 box filter): with
+        # whole-pixel centres fr1_rpy's fastest chunk [48, 96) was tracked 0.87 -> 0.78, delta_avg
+        # 0.714 -> 0.618.
+        r = k * (half + 2) + 2 * (k - 1)
+        if levels:
+            r += 1 - r % 2
+        return r, 2 * r + k, max(1, W // (2 * r + k))
 
     def centres(self, h: int) -> np.ndarray:
         """The centre (2h+1)^2 windows of the tiles as a (rows, 2h+1, cols, 2h+1) float32 stack."""
