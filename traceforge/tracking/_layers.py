@@ -64,17 +64,22 @@ def median(v: np.ndarray, axis: int = 0):
 
 def medians(v: np.ndarray, g: np.ndarray, n: int) -> np.ndarray:
     """(n,) :func:`median` of the values ``v`` (m,) of each group ``g`` (m,: 0 .. n - 1), in their
-    dtype, NaN for an empty group: one sort for the groups (grids, layers) of a frame, not a call each."""
-    o = np.lexsort((v, g))
-    v, g = v[o], g[o]
-    lo = np.searchsorted(g, np.arange(n))
-    m = np.searchsorted(g, np.arange(n), side="right") - lo
+    dtype, NaN for an empty group: one row sort for the groups (grids, layers) of a frame, not a
+    call each."""
+    m = np.bincount(g, minlength=n)
     out = np.full(n, np.nan, v.dtype)
-    has = m > 0
-    lo, m = lo[has], m[has]
-    a = v[lo + (m - 1) // 2] + 0.0
-    mid = np.where(m % 2 == 1, a, (a + v[lo + m // 2]) / 2)
-    out[has] = np.where(np.isnan(v[lo + m - 1]), np.nan, mid)  # NaNs sort last
+    if not len(v):
+        return out
+    o = np.argsort(g, kind="stable")
+    lo = np.concatenate([[0], np.cumsum(m)[:-1]])
+    rows = np.full((n, m.max()), np.inf, v.dtype)  # each group's values on a row, sorted, inf after them
+    rows[g[o], np.arange(len(v)) - lo[g[o]]] = v[o]
+    rows.sort(axis=1)
+    has = np.flatnonzero(m > 0)
+    k = m[has]
+    a = rows[has, (k - 1) // 2] + 0.0
+    mid = np.where(k % 2 == 1, a, (a + rows[has, k // 2]) / 2)
+    out[has] = np.where(np.bincount(g, np.isnan(v), n)[has] > 0, np.nan, mid)
     return out
 
 
