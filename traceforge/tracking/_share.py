@@ -60,14 +60,18 @@ class Shared:
         self.inv_A[k] = np.linalg.inv(st.A[j])
         self.off[k] = np.einsum("nij,nj->ni", self.inv_A[k], q[k] - P[j])
 
-    def fill(self, st: State, t: int, qt: np.ndarray) -> None:
-        """Copy frame t's state of every derived point born before t from its source."""
+    def fill(self, st: State, t: int, qt: np.ndarray, maps: bool = True) -> None:
+        """Copy frame t's state of every derived point born before t from its source; without
+        ``maps`` only its place, visibility and confidence (what its grid's layer fits read, before
+        the sources' maps are final: a later fill sets the rest)."""
         k = np.flatnonzero((self.src >= 0) & (qt < t))
         if not len(k):
             return
         j = self.src[k]
         st.P[t, k] = st.P[t, j] + np.einsum("nij,nj->ni", st.A[j], self.off[k])
         st.vis[t, k], st.conf[t, k] = st.vis[t, j], st.conf[t, j]
+        if not maps:
+            return
         st.A[k] = st.A[j] @ self.inv_A[k]
         st.A_pin[k] = st.A[k]
         st.last_seen[k[st.vis[t, k]]] = t

@@ -204,7 +204,7 @@ class FlowLKTracker:
         pin1 = self._pinned(m1) & known
         st.P[t, act[pin1]], st.A[act[pin1]] = m1.pos[pin1], A_f[pin1]
         st.vis[t, act[pin1]], st.conf[t, act[pin1]] = True, np.clip(m1.score[pin1], 0, 1)
-        self._share.fill(st, t, qt)  # derived points whose source pinned count in their layers' fits
+        self._share.fill(st, t, qt, maps=False)  # derived points whose source pinned count in their layers' fits
         pinned = st.pinned(t, c.pinned_conf)
         # The points each grid's layers are fitted to (sorted): pinned, held, or derived from a pinned one.
         fits = np.union1d(np.flatnonzero(self._share.on & (qt < t) & pinned),
