@@ -99,17 +99,17 @@ def hold_still(fs, t: int, k: np.ndarray, qt: np.ndarray, q: np.ndarray, st: Sta
     with maps ``A``) by the layer's map alone where that map is ``exact`` (:func:`exact_grids`)
     and the point's own patch does not show that it moves with its neighbours. Updates ``pos`` in
     place and each point's verdict ``st.moving``."""
+    static = np.flatnonzero(free & (labels[k] == 0) & np.all(np.isfinite(pos), 1))  # a grid's moves only its own
     for r in sorted(exact & set(np.unique(qt[k]).tolist())):
         lay = st.layers[r]
-        rows = np.flatnonzero(free & (qt[k] == r) & (labels[k] == 0) & np.all(np.isfinite(pos), 1))
+        rows = static[qt[k[static]] == r]
         base = lay.place(0, lay.now[0], q, k[rows])
         apart = np.linalg.norm(pos[rows] - base, axis=1) > APART_PX
         rows, base = rows[apart], base[apart]
         if not len(rows):
             continue
         ref, cur = fs.blurred(r), fs.blurred(t)
-        d_model = _patch.difference(ref, q[k[rows]], A[rows], cur, pos[rows], half)
-        d_map = _patch.difference(ref, q[k[rows]], A[rows], cur, base, half)
+        d_model, d_map = _patch.differences(ref, q[k[rows]], A[rows], cur, [pos[rows], base], half)
         ids = k[rows]
         # The verdict holds while both places look alike (a plain face that moves looks like itself
         # at both), but not where the map's place shows the reference itself and the model's does

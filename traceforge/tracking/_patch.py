@@ -315,12 +315,17 @@ def difference(ref: np.ndarray, q: np.ndarray, A: np.ndarray, cur: np.ndarray, p
                ) -> np.ndarray:
     """(N,) centre-weighted mean absolute grey difference between the reference patches at ``q``
     warped by ``A`` (reference -> current offsets) and ``cur`` at ``pos``."""
+    return differences(ref, q, A, cur, [pos], half)[0]
+
+
+def differences(ref: np.ndarray, q: np.ndarray, A: np.ndarray, cur: np.ndarray, places: list[np.ndarray],
+                half: int) -> list[np.ndarray]:
+    """:func:`difference` at each of ``places`` ((N, 2) each), the reference patches sampled once."""
     if not len(q):
-        return np.zeros(0, np.float32)
+        return [np.zeros(0, np.float32) for _ in places]
     lay = Layout.of(None, len(q))
     t = _tiles.mosaic(ref, lay, q, half, inverse(A))
-    c = _tiles.mosaic(cur, lay, pos, half)
-    return _wsum(np.abs(t - c), _weights(half))[lay.slot]
+    return [_wsum(np.abs(t - _tiles.mosaic(cur, lay, p, half)), _weights(half))[lay.slot] for p in places]
 
 
 def side_score(refs: Mapping[int, np.ndarray], gid: np.ndarray, q: np.ndarray, A: np.ndarray, cur: np.ndarray,
