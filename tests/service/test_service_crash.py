@@ -40,7 +40,9 @@ def test_sigkill_workers_every_job_succeeds_once(crash_server, clips):
             ids.append(r.json()["id"])
         killed_jobs: set[str] = set()
         killed_pids: set[int] = set()
-        deadline = time.monotonic() + 150
+        # A liveness bound, not a speed one: 18 runs of a 4-5 s job on 2 workers, beside the other test
+        # process; on a day this machine ran 1.6x slower they took over 150 s.
+        deadline = time.monotonic() + 300
         while time.monotonic() < deadline:
             jobs = {j["id"]: j for j in c.get("/v1/jobs", params={"page_size": 200}).json()["jobs"]}
             if all(jobs[i]["status"] in ("succeeded", "failed", "canceled") for i in ids):
