@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from traceforge import geometry as geo
-from traceforge.io.tum import read_tum_list
+from traceforge.io.tum import pose_lines, read_tum_list
 
 
 def read_pgt(path: Path, seq: str) -> tuple[dict[int, np.ndarray], float]:
@@ -61,15 +61,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{a.pgt_file}: no pose for {a.seq} frame(s) {missing[:5]}{' ...' if len(missing) > 5 else ''}",
               file=sys.stderr)
         return 2
-    W = np.stack([poses[f] for f in frames])
-    q = geo.matrix_to_quat(W[:, :3, :3])
     out = a.out or a.folder / "groundtruth_sfm.txt"
-    rows = [f"# SfM pseudo ground truth of 7-Scenes {a.seq} frames {frames[0]}-{frames[-1]} (Brachmann et al., "
-            f"ICCV 2021; {a.pgt_file.name}), colour camera, focal {focal:g} px",
-            "# timestamp tx ty tz qx qy qz qw (camera-to-world)"]
-    rows += [f"{t:.6f} " + " ".join(f"{v:.9f}" for v in (*w[:3, 3], *qi)) for t, w, qi in zip(stamps, W, q)]
+    head = (f"# SfM pseudo ground truth of 7-Scenes {a.seq} frames {frames[0]}-{frames[-1]} (Brachmann et al., "
+            f"ICCV 2021; {a.pgt_file.name}), colour camera, focal {focal:g} px\n"
+            "# timestamp tx ty tz qx qy qz qw (camera-to-world)\n")
     tmp = out.with_name(out.name + ".tmp")
-    tmp.write_text("\n".join(rows) + "\n")
+    tmp.write_text(head + pose_lines([f"{t:.6f}" for t in stamps], np.stack([poses[f] for f in frames])))
     tmp.replace(out)
     print(f"wrote {out}: {len(frames)} poses")
     return 0

@@ -402,7 +402,9 @@ def _cluster_depth(mv: np.ndarray, uv: np.ndarray, vis: np.ndarray, prefix: np.n
         # The moving cluster in its own (reference-frame) coordinates: alternate the per-frame rigid
         # motion (PnP of the cluster) with a re-triangulation of every point from all its inlier
         # frames seen through those motions; the scale (about the reference camera, which leaves frame
-        # 0 unchanged) is fixed by the prefix frames where the points are still static.
+        # 0 unchanged) is fixed by the prefix frames where the points are still static. A later grid's
+        # cluster has its own query frame in its prefix, which that scale moves: ``moving_iters`` is
+        # off by default and was measured on the reference grid only.
         for it in range(c.moving_iters + 1):
             M, inl = _cluster_motion(Xm, uv[:, mv], vis_m, in_prefix, Rt, K)
             n_pnp = int(np.isfinite(M[:, 0, 0]).sum())

@@ -20,7 +20,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from traceforge.geometry import quat_to_matrix
+from traceforge.geometry import matrix_to_quat, quat_to_matrix
 
 from traceforge.io.base import BaseSource, fps_from_stamps
 from traceforge.io.errors import InputError
@@ -111,6 +111,15 @@ def read_tum_groundtruth(folder: Path) -> tuple[np.ndarray, np.ndarray]:
         T[:, :3, :3] = quat_to_matrix(v[:, 4:8])
         T[:, :3, 3] = v[:, 1:4]
     return v[:, 0] if len(v) else np.zeros(0), T
+
+
+
+def pose_lines(stamps: list[str], world_from_cam: np.ndarray) -> str:
+    """``groundtruth.txt`` rows ``timestamp tx ty tz qx qy qz qw`` (camera-to-world, ``stamps`` as
+    written), the layout :func:`read_tum_groundtruth` reads."""
+    W = np.asarray(world_from_cam, np.float64)
+    q = matrix_to_quat(W[:, :3, :3])
+    return "".join(n + " " + " ".join(f"{v:.9f}" for v in (*w[:3, 3], *qi)) + "\n" for n, w, qi in zip(stamps, W, q))
 
 
 class TumSource(BaseSource):

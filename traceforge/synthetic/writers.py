@@ -15,7 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .. import geometry as geo
+from ..io.tum import pose_lines
 
 log = logging.getLogger(__name__)
 
@@ -99,12 +99,8 @@ def write_tum(folder: Path, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, f
     K = np.asarray(K, np.float64)
     (folder / "calibration.txt").write_text(f"{K[0, 0]} {K[1, 1]} {K[0, 2]} {K[1, 2]}\n")
     if cam_from_world is not None:
-        lines = [head, "# timestamp tx ty tz qx qy qz qw (camera-to-world)\n"]
-        for n, T in zip(names, np.asarray(cam_from_world, np.float64)):
-            W = np.linalg.inv(T)
-            q = geo.matrix_to_quat(W[:3, :3])
-            lines.append(n + " " + " ".join(f"{v:.9f}" for v in (*W[:3, 3], *q)) + "\n")
-        (folder / "groundtruth.txt").write_text("".join(lines))
+        (folder / "groundtruth.txt").write_text(head + "# timestamp tx ty tz qx qy qz qw (camera-to-world)\n"
+                                                + pose_lines(names, np.linalg.inv(np.asarray(cam_from_world, np.float64))))
     return folder
 
 
